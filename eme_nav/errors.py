@@ -1,0 +1,26 @@
+"""Typed errors. Every message names the offending file or value and says how to fix it.
+
+The CLI catches :class:`EmeNavError` and prints its message without a traceback.
+"""
+
+from __future__ import annotations
+
+
+class EmeNavError(Exception):
+    """Base class of every error eme-nav raises on purpose."""
+
+
+class SceneError(EmeNavError):
+    """A scene path or file cannot be used (missing, empty, corrupt, unsupported, mis-scaled)."""
+
+
+class NavigationError(EmeNavError):
+    """A navigable-map request cannot be met (no floor, a start off the map, no path)."""
+
+
+class ConfigError(EmeNavError, ValueError):
+    """A configuration value is out of range or inconsistent."""
+
+
+class ActionError(EmeNavError, ValueError):
+    """An action is not one the agent knows."""
