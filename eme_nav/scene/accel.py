@@ -59,6 +59,11 @@ class RayCaster:
             normal=out["primitive_normals"].numpy(),
         )
 
+    def cast_raw(self, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(t, face as uint32 with INVALID_ID on a miss, uv)`` without conversions: the renderer's hot path."""
+        out = self._scene.cast_rays(_tensor(rays), nthreads=self.nthreads)
+        return out["t_hit"].numpy(), out["primitive_ids"].numpy(), out["primitive_uvs"].numpy()
+
     def distance(self, rays: np.ndarray) -> np.ndarray:
         """Only the hit distance (``inf`` on a miss): the cheapest query, used for depth-only casts."""
         return self._scene.cast_rays(_tensor(rays), nthreads=self.nthreads)["t_hit"].numpy()

@@ -1,0 +1,240 @@
+"""The ``eme-nav`` command. Every :class:`EmeNavError` is printed as one line, exit code 2."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from eme_nav.errors import ConfigError, EmeNavError
+
+
+def _xyz(text: str) -> np.ndarray:
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise ConfigError(f"--position must be X,Y,Z in metres, got {text!r}") from None
+    if len(values) != 3:
+        raise ConfigError(f"--position must be X,Y,Z in metres, got {text!r}")
+    return np.array(values)
+
+
+def _load_config(args):
+    from eme_nav.scene.load import LoadConfig
+
+    return LoadConfig(up_axis=args.up, unit_scale=args.scale if args.scale == "auto" else _float(args.scale, "--scale"))
+
+
+def _float(text: str, flag: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise ConfigError(f"{flag} must be a number, got {text!r}") from None
+
+
+def _add_scene_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scene", help="a mesh file (.glb/.gltf/.obj/.ply) or an MP3D-style scene folder")
+    p.add_argument("--up", default="auto", choices=["auto", "z", "y"], help="the file's up axis (default: detect)")
+    p.add_argument("--scale", default="auto", help="file units to metres, e.g. 0.001 for mm (default: detect)")
+
+
+def _world(args, **sim_overrides):
+    from eme_nav.sim.simulator import SimConfig, World
+
+    return World.load(args.scene, SimConfig(load=_load_config(args), **sim_overrides))
+
+
+# ----------------------------------------------------------------------------- commands
+
+
+def cmd_scene_info(args) -> int:
+    from eme_nav.scene.accel import RayCaster
+    from eme_nav.scene.load import load_scene
+    from eme_nav.scene.navmap import build_navmap
+
+    t0 = time.perf_counter()
+    scene = load_scene(args.scene, _load_config(args))
+    t1 = time.perf_counter()
+    navmap = build_navmap(scene.vertices, scene.faces, RayCaster(scene.vertices, scene.faces), name=str(scene.path))
+    t2 = time.perf_counter()
+    lo, hi = scene.bounds
+    info = {
+        "path": str(scene.path),
+        "triangles": scene.num_triangles,
+        "bounds_min": [round(float(v), 3) for v in lo],
+        "bounds_max": [round(float(v), 3) for v in hi],
+        "up_axis": scene.up_axis,
+        "unit_scale": scene.unit_scale,
+        "textures": len(scene.materials),
+        "objects": int(len(np.unique(scene.face_instance[scene.face_instance >= 0]))),
+        "categories": len(scene.category_names),
+        "storeys": [
+            {"index": s.index, "floor_height": round(s.floor_height, 3), "navigable_m2": round(s.area_m2, 2),
+             "largest_component_m2": round(s.largest_component_area_m2, 2)}
+            for s in navmap.storeys
+        ],
+        "navigable_m2": round(navmap.navigable_area_m2, 2),
+        "load_s": round(t1 - t0, 3),
+        "navmap_s": round(t2 - t1, 3),
+        "notes": scene.notes,
+    }
+    if args.json:
+        print(json.dumps(info, indent=2))
+        return 0
+    print(f"scene       {info['path']}")
+    print(f"triangles   {info['triangles']:,}")
+    print(f"bounds      {info['bounds_min']} .. {info['bounds_max']} m")
+    print(f"up axis     {scene.up_axis}    unit scale {scene.unit_scale:g}")
+    print(f"objects     {info['objects']} in {info['categories']} categories    textures {info['textures']}")
+    for s in info["storeys"]:
+        print(f"storey {s['index']}    floor z={s['floor_height']} m, navigable {s['navigable_m2']} m² (largest connected {s['largest_component_m2']} m²)")
+    print(f"navigable   {info['navigable_m2']} m² in all")
+    for note in scene.notes:
+        print(f"note        {note}")
+    print(f"timing      load {info['load_s']} s, navigable map {info['navmap_s']} s")
+    return 0
+
+
+def cmd_topdown(args) -> int:
+    from eme_nav.viz.topdown import topdown_image, write_png
+
+    world = _world(args)
+    for s in world.navmap.storeys:
+        out = Path(args.out) if len(world.navmap.storeys) == 1 else Path(args.out).with_stem(f"{Path(args.out).stem}_storey{s.index}")
+        write_png(out, topdown_image(world.navmap, s.index))
+        print(f"wrote {out} (storey {s.index}, {s.area_m2:.1f} m² navigable)")
+    return 0
+
+
+def cmd_render(args) -> int:
+    from eme_nav.render.camera import CameraConfig
+    from eme_nav.viz.topdown import colorize_depth, colorize_ids, write_png
+
+    camera = CameraConfig(width=args.width, height=args.height, hfov=args.hfov, sensor_height=args.sensor_height)
+    world = _world(args, camera=camera)
+    rng = np.random.default_rng(args.seed)
+    if args.position is None:
+        position = world.navmap.sample_navigable_point(rng)
+    else:
+        position = _xyz(args.position)
+    views = world.renderer.render(position[None], np.array([args.yaw]))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_png(out / "rgb.png", views.rgb[0])
+    np.save(out / "depth.npy", views.depth[0])
+    write_png(out / "depth.png", colorize_depth(views.depth[0], camera.max_depth))
+    np.save(out / "semantic.npy", views.instance[0])
+    np.save(out / "category.npy", views.category[0])
+    write_png(out / "semantic.png", colorize_ids(views.instance[0]))
+    pose = {
+        "scene": str(world.scene.path),
+        "position": [float(v) for v in position],
+        "yaw_deg": float(args.yaw),
+        "navigable": bool(world.navmap.is_navigable(position)),
+        "camera": {"width": camera.width, "height": camera.height, "hfov": camera.hfov,
+                   "sensor_height": camera.sensor_height, "max_depth": camera.max_depth,
+                   "intrinsics": camera.intrinsics.tolist()},
+        "categories": {str(k): v for k, v in sorted(world.scene.category_names.items())},
+    }
+    (out / "pose.json").write_text(json.dumps(pose, indent=2))
+    print(f"wrote rgb.png depth.npy depth.png semantic.npy semantic.png pose.json to {out} "
+          f"(position {np.round(position, 3).tolist()}, yaw {args.yaw}°)")
+    return 0
+
+
+def cmd_demo(args) -> int:
+    from eme_nav.demo import run_demo
+
+    run_demo(args.scene, Path(args.out), steps=args.steps, seed=args.seed)
+    return 0
+
+
+def cmd_bench_render(args) -> int:
+    from eme_nav.bench import bench_render
+
+    result = bench_render(args.scene, envs=args.envs, sizes=tuple(args.sizes), seconds=args.seconds, seed=args.seed)
+    print(json.dumps(result, indent=2) if args.json else result["table"])
+    return 0
+
+
+def cmd_generate(args) -> int:
+    from eme_nav.scene.generate import generate_house
+
+    path = generate_house(args.seed, Path(args.out), args.id or f"house_{args.seed:04d}")
+    print(f"wrote {path}")
+    return 0
+
+
+# ----------------------------------------------------------------------------- parser
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="eme-nav", description="GPU-free Habitat-style exploration simulator")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    scene = sub.add_parser("scene", help="inspect a scene").add_subparsers(dest="scene_command", required=True)
+    info = scene.add_parser("info", help="triangles, bounds, axes, units, storeys, navigable area, objects")
+    _add_scene_args(info)
+    info.add_argument("--json", action="store_true")
+    info.set_defaults(func=cmd_scene_info)
+
+    top = sub.add_parser("topdown", help="draw the navigable map as a PNG")
+    _add_scene_args(top)
+    top.add_argument("--out", default="map.png")
+    top.set_defaults(func=cmd_topdown)
+
+    ren = sub.add_parser("render", help="render RGB, depth and semantic views from one pose")
+    _add_scene_args(ren)
+    ren.add_argument("--position", help="X,Y,Z of the agent's base (default: a sampled navigable point)")
+    ren.add_argument("--yaw", type=float, default=0.0, help="heading in degrees, 0 = +X, counter-clockwise")
+    ren.add_argument("--width", type=int, default=128)
+    ren.add_argument("--height", type=int, default=128)
+    ren.add_argument("--hfov", type=float, default=90.0)
+    ren.add_argument("--sensor-height", type=float, default=1.25)
+    ren.add_argument("--seed", type=int, default=0)
+    ren.add_argument("--out", default="render")
+    ren.set_defaults(func=cmd_render)
+
+    demo = sub.add_parser("demo", help="the main job: render views, walk an episode, report coverage, draw the map")
+    demo.add_argument("--scene", default=None, help="scene to use (default: the first shipped test house)")
+    demo.add_argument("--steps", type=int, default=500)
+    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--out", default="demo_out")
+    demo.set_defaults(func=cmd_demo)
+
+    bench = sub.add_parser("bench", help="benchmarks").add_subparsers(dest="bench_command", required=True)
+    br = bench.add_parser("render", help="frames/s of the raw cast, depth, RGB-D, RGB-D+semantic and a full env step")
+    br.add_argument("scene")
+    br.add_argument("--envs", type=int, default=8)
+    br.add_argument("--sizes", type=int, nargs="+", default=[128, 256])
+    br.add_argument("--seconds", type=float, default=2.0, help="time per measurement")
+    br.add_argument("--seed", type=int, default=0)
+    br.add_argument("--json", action="store_true")
+    br.set_defaults(func=cmd_bench_render)
+
+    gen = sub.add_parser("generate", help="generate one procedural MP3D-style house")
+    gen.add_argument("--seed", type=int, default=0)
+    gen.add_argument("--id", default=None)
+    gen.add_argument("--out", default="generated")
+    gen.set_defaults(func=cmd_generate)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except EmeNavError as exc:
+        print(f"eme-nav: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("eme-nav: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

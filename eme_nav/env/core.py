@@ -1,0 +1,149 @@
+"""What the single and the vector environment share: worlds, episodes, observations, infos."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from gymnasium import spaces
+
+from eme_nav.errors import ActionError, ConfigError
+from eme_nav.render.renderer import Views
+from eme_nav.scene.catalog import list_scenes
+from eme_nav.sim.simulator import SimConfig, Simulator, World
+
+REWARDS = ("none", "coverage")
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """An exploration task.
+
+    Attributes:
+        sim: agent, sensors, navigation and coverage settings.
+        max_steps: episode length; the episode is truncated after this many steps (Habitat's 500).
+        semantic: add ``semantic`` (instance ids) and ``category`` images to the observation.
+        reward: ``"none"`` (reward-free: always 0) or ``"coverage"`` (newly explored m² per step,
+            times ``coverage_reward_scale``).
+        coverage_reward_scale: multiplier of the coverage reward.
+    """
+
+    sim: SimConfig = field(default_factory=SimConfig)
+    max_steps: int = 500
+    semantic: bool = False
+    reward: str = "none"
+    coverage_reward_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.max_steps, (int, np.integer)) or self.max_steps < 1:
+            raise ConfigError(f"max_steps must be a positive integer, got {self.max_steps!r}")
+        if self.reward not in REWARDS:
+            raise ConfigError(f"reward must be one of {REWARDS}, got {self.reward!r}")
+
+
+def observation_space(config: EnvConfig) -> spaces.Dict:
+    cam = config.sim.camera
+    h, w = cam.height, cam.width
+    parts = {
+        "rgb": spaces.Box(0, 255, (h, w, 3), np.uint8),
+        "depth": spaces.Box(0.0, cam.max_depth, (h, w, 1), np.float32),
+        "pose": spaces.Box(-np.inf, np.inf, (4,), np.float32),
+    }
+    if config.semantic:
+        big = np.iinfo(np.int32).max
+        parts["semantic"] = spaces.Box(-1, big, (h, w, 1), np.int32)
+        parts["category"] = spaces.Box(-1, big, (h, w, 1), np.int32)
+    return spaces.Dict(parts)
+
+
+def action_space(config: EnvConfig) -> spaces.Discrete:
+    return spaces.Discrete(4 if config.sim.actions.allow_stop else 3)
+
+
+class ExploreCore:
+    """N agents on lazily loaded worlds; both environments delegate here."""
+
+    def __init__(self, scenes, num_agents: int, config: EnvConfig):
+        self.config = config
+        self.scene_paths: list[Path] = list_scenes(scenes)
+        self._worlds: dict[int, int] = {}  # scene index -> index in the simulator's world list
+        self._world_list: list[World] = []
+        self.sim: Simulator | None = None
+        self.num_agents = num_agents
+        self._actions = action_space(config)
+        self.steps = np.zeros(num_agents, np.int64)
+
+    def world_index(self, scene: int) -> int:
+        """Load scene ``scene`` on first use; worlds are shared by all agents."""
+        if scene not in self._worlds:
+            self._worlds[scene] = len(self._world_list)
+            self._world_list.append(World.load(self.scene_paths[scene], self.config.sim))
+        return self._worlds[scene]
+
+    def ensure_sim(self, seed: int | None) -> Simulator:
+        if self.sim is None:
+            self.sim = Simulator(self._world_list, self.num_agents, self.config.sim, seed=seed)
+        return self.sim
+
+    def reset_agent(self, i: int, rng: np.random.Generator, options: dict | None) -> None:
+        options = options or {}
+        scene = options.get("scene")
+        if scene is None:
+            scene = int(rng.integers(len(self.scene_paths)))
+        elif not isinstance(scene, (int, np.integer)):
+            matches = [k for k, p in enumerate(self.scene_paths) if Path(scene).resolve() in (p.resolve(), p.parent.resolve())]
+            if not matches:
+                raise ConfigError(f"reset option scene={scene!r} is not one of this env's scenes")
+            scene = matches[0]
+        world = self.world_index(int(scene))
+        sim = self.ensure_sim(int(rng.integers(2**31)))
+        sim.reset_agent(i, world, rng, options.get("position"), options.get("yaw"))
+        self.steps[i] = 0
+
+    def check_actions(self, actions: np.ndarray) -> np.ndarray:
+        actions = np.asarray(actions).reshape(-1)
+        if actions.shape != (self.num_agents,):
+            raise ActionError(f"expected {self.num_agents} actions, got array of shape {actions.shape}")
+        for a in actions:
+            if not self._actions.contains(np.int64(a)) or float(a) != int(a):
+                raise ActionError(
+                    f"unknown action {a!r}: valid actions are 0 move_forward, 1 turn_left, 2 turn_right"
+                    + (", 3 stop" if self.config.sim.actions.allow_stop else "")
+                )
+        return actions.astype(np.int64)
+
+    def observation(self, views: Views, i: int) -> dict[str, np.ndarray]:
+        a = self.sim.agents[i]
+        obs = {
+            "rgb": views.rgb[i],
+            "depth": views.depth[i][..., None],
+            "pose": np.array([*a.state.position, a.state.yaw_deg], np.float32),
+        }
+        if self.config.semantic:
+            obs["semantic"] = views.instance[i][..., None]
+            obs["category"] = views.category[i][..., None]
+        return obs
+
+    def info(self, i: int, collided: bool = False) -> dict:
+        a = self.sim.agents[i]
+        cov = a.coverage
+        return {
+            "coverage": float(cov.ratio[0]),
+            "explored_m2": float(cov.explored_m2[0]),
+            "explorable_m2": float(cov.explorable_cells[0] * cov.frame.cell_size**2),
+            "new_m2": float(cov.last_new_m2[0]),
+            "position": a.state.position.astype(np.float64).copy(),
+            "heading": float(a.state.yaw_deg),
+            "collision": bool(collided),
+            "scene": str(self.scene_paths[self._scene_of(a.world)]),
+            "steps": int(self.steps[i]),
+        }
+
+    def reward(self, i: int) -> float:
+        if self.config.reward == "coverage":
+            return float(self.sim.agents[i].coverage.last_new_m2[0] * self.config.coverage_reward_scale)
+        return 0.0
+
+    def _scene_of(self, world: int) -> int:
+        return next(s for s, w in self._worlds.items() if w == world)

@@ -1,0 +1,88 @@
+"""N exploring agents in one process: one ray cast per scene per step, Gymnasium's vector API.
+
+Auto-reset is ``SAME_STEP``: when an episode ends, ``step`` returns the first observation of
+the next episode, and the finished episode's last observation and info sit in
+``info["final_obs"]`` / ``info["final_info"]`` (masked by ``info["_final_obs"]``), so a
+learner bootstraps from the true terminal observation rather than the new episode's start.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from eme_nav.env.core import EnvConfig, ExploreCore, action_space, observation_space
+
+
+class ExploreVectorEnv(VectorEnv):
+    """``num_envs`` agents over the same scene list; each draws its own scene at every reset."""
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
+
+    def __init__(self, num_envs: int, scenes="train", config: EnvConfig | None = None):
+        self.config = config or EnvConfig()
+        self.num_envs = int(num_envs)
+        self.core = ExploreCore(scenes, self.num_envs, self.config)
+        self.single_observation_space = observation_space(self.config)
+        self.single_action_space = action_space(self.config)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self._rngs: list[np.random.Generator] = []
+
+    def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None):
+        if seed is None or isinstance(seed, (int, np.integer)):
+            seeds = np.random.SeedSequence(seed).spawn(self.num_envs)
+            self._rngs = [np.random.default_rng(s) for s in seeds]
+        else:
+            self._rngs = [np.random.default_rng(s) for s in seed]
+        for i in range(self.num_envs):
+            self.core.reset_agent(i, self._rngs[i], options)
+        views = self.core.sim.observe()
+        return self._batch(views), self._infos(np.zeros(self.num_envs, bool))
+
+    def step(self, actions):
+        if not self._rngs:
+            raise RuntimeError("call reset() before step()")
+        actions = self.core.check_actions(actions)
+        results = self.core.sim.move(actions)
+        self.core.steps += 1
+        views = self.core.sim.observe()
+        collided = np.array([r.collided for r in results])
+        rewards = np.array([self.core.reward(i) for i in range(self.num_envs)], np.float32)
+        terminated = np.array([r.stopped for r in results])
+        truncated = (self.core.steps >= self.config.max_steps) & ~terminated
+        obs = self._batch(views)
+        infos = self._infos(collided)
+        done = np.flatnonzero(terminated | truncated)
+        if done.size:
+            final_obs = np.full(self.num_envs, None, dtype=object)
+            final_info = {key: value.copy() for key, value in infos.items()}
+            for i in done:
+                final_obs[i] = {k: v[i].copy() for k, v in obs.items()}
+                self.core.reset_agent(i, self._rngs[i], None)
+            fresh = self._batch(self.core.sim.observe(agents=done))  # the new episodes' first views
+            for k, v in fresh.items():
+                obs[k][done] = v[done]
+            infos = self._infos(collided)
+            mask = np.zeros(self.num_envs, bool)
+            mask[done] = True
+            infos.update(final_obs=final_obs, _final_obs=mask, final_info=final_info, _final_info=mask)
+        return obs, rewards, terminated, truncated, infos
+
+    def _batch(self, views) -> dict[str, np.ndarray]:
+        obs = {
+            "rgb": views.rgb.copy(),
+            "depth": views.depth[..., None].copy(),
+            "pose": np.array([[*a.state.position, a.state.yaw_deg] for a in self.core.sim.agents], np.float32),
+        }
+        if self.config.semantic:
+            obs["semantic"] = views.instance[..., None].copy()
+            obs["category"] = views.category[..., None].copy()
+        return obs
+
+    def _infos(self, collided: np.ndarray) -> dict[str, np.ndarray]:
+        per = [self.core.info(i, bool(collided[i])) for i in range(self.num_envs)]
+        return {key: np.array([p[key] for p in per]) for key in per[0]}

@@ -1,0 +1,398 @@
+"""Load a mesh file or an MP3D scene folder into a :class:`Scene` (Z up, metres).
+
+Bad input fails early with a :class:`SceneError` that names the file and the fix, before
+trimesh gets a chance to fail with an unrelated ``IndexError`` deep inside a parser.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import struct
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from eme_nav.errors import ConfigError, SceneError
+from eme_nav.scene.mesh import Material, Scene
+from eme_nav.scene.mp3d import read_house, read_semantic_ply, transfer_face_labels
+
+MESH_SUFFIXES = (".glb", ".gltf", ".obj", ".ply")
+_COMPRESSION_EXTENSIONS = ("EXT_meshopt_compression", "KHR_meshopt_compression", "KHR_draco_mesh_compression")
+_SIDE_FILE = re.compile(r"_(semantic|collision)\.(ply|glb)$")
+_DEFAULT_GREY = np.array([180, 180, 180], np.uint8)
+
+
+@dataclass(frozen=True)
+class LoadConfig:
+    """How to read a scene.
+
+    Attributes:
+        up_axis: ``"auto"`` (decide from the geometry), ``"z"`` or ``"y"`` (the file's up axis).
+        unit_scale: ``"auto"`` (detect millimetres/centimetres from the storey height) or a
+            factor that turns file units into metres (``0.001`` for millimetres).
+        semantics: read ``{id}_semantic.ply`` and ``{id}.house`` when they sit beside the mesh.
+    """
+
+    up_axis: str = "auto"
+    unit_scale: str | float = "auto"
+    semantics: bool = True
+
+    def __post_init__(self) -> None:
+        if self.up_axis not in ("auto", "z", "y"):
+            raise ConfigError(f"up_axis must be 'auto', 'z' or 'y', got {self.up_axis!r}")
+        if self.unit_scale != "auto":
+            try:
+                scale = float(self.unit_scale)
+            except (TypeError, ValueError):
+                raise ConfigError(f"unit_scale must be 'auto' or a positive number, got {self.unit_scale!r}") from None
+            if not np.isfinite(scale) or scale <= 0:
+                raise ConfigError(f"unit_scale must be 'auto' or a positive number, got {self.unit_scale!r}")
+
+
+def resolve_mesh_path(path: str | Path) -> Path:
+    """The mesh file for a path that is either a mesh file or an MP3D-style scene folder."""
+    p = Path(path)
+    if not p.exists():
+        raise SceneError(f"scene not found: {p} (give a .glb/.gltf/.obj/.ply file or a folder holding one)")
+    if p.is_dir():
+        preferred = p / f"{p.name}.glb"
+        if preferred.is_file():
+            return preferred
+        meshes = sorted(f for f in p.iterdir() if f.suffix.lower() in MESH_SUFFIXES and not _SIDE_FILE.search(f.name))
+        if not meshes:
+            raise SceneError(
+                f"no mesh in folder {p}: expected {p.name}.glb or one .glb/.gltf/.obj/.ply file"
+            )
+        if len(meshes) > 1:
+            names = ", ".join(f.name for f in meshes)
+            raise SceneError(f"several meshes in folder {p} ({names}): pass the file you mean")
+        return meshes[0]
+    if p.suffix.lower() not in MESH_SUFFIXES:
+        raise SceneError(
+            f"unsupported scene format {p.suffix!r} for {p}: convert it to .glb, .gltf, .obj or .ply"
+        )
+    return p
+
+
+def load_scene(path: str | Path, config: LoadConfig = LoadConfig()) -> Scene:
+    """Load ``path`` (a mesh file or an MP3D folder) into the internal frame: Z up, metres."""
+    mesh_path = resolve_mesh_path(path)
+    _check_file(mesh_path)
+    notes: list[str] = []
+    loaded = _trimesh_load(mesh_path)
+    parts = _flatten(loaded, mesh_path)
+    vertices, faces, corner_uv, corner_color, face_material, materials, face_node, node_names = _merge(parts, mesh_path, notes)
+    if not np.isfinite(vertices).all():
+        bad = int((~np.isfinite(vertices)).any(1).sum())
+        raise SceneError(f"{mesh_path} has {bad} vertices with NaN or infinite coordinates: repair the mesh (e.g. in Blender) and export it again")
+
+    rotation, up = _up_rotation(vertices, faces, config.up_axis)
+    notes.append(f"up axis: {up} ({'detected' if config.up_axis == 'auto' else 'given'})")
+    vertices = vertices @ rotation.T
+    scale = _unit_scale(vertices, mesh_path, config.unit_scale, notes)
+    vertices = (vertices * scale).astype(np.float32)
+
+    scene = Scene(
+        path=mesh_path,
+        vertices=vertices,
+        faces=faces,
+        corner_uv=corner_uv,
+        corner_color=corner_color,
+        face_material=face_material,
+        materials=materials,
+        face_instance=face_node,
+        up_axis=up,
+        unit_scale=scale,
+        notes=notes,
+    )
+    if not (config.semantics and _attach_mp3d_semantics(scene, rotation, scale)):
+        _node_semantics(scene, node_names)
+    return scene
+
+
+# ----------------------------------------------------------------------------- file checks
+
+
+def _check_file(path: Path) -> None:
+    size = path.stat().st_size
+    if size == 0:
+        raise SceneError(f"{path} is empty (0 bytes): the download or export did not finish")
+    suffix = path.suffix.lower()
+    if suffix == ".glb":
+        _check_glb(path, size)
+    elif suffix == ".gltf":
+        try:
+            doc = json.loads(path.read_text(encoding="utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise SceneError(f"{path} is not valid glTF JSON ({exc}): the file is corrupt or not a .gltf") from exc
+        _check_gltf_json(doc, path)
+        _warn_missing_gltf_images(doc, path)
+    elif suffix == ".obj":
+        _warn_missing_obj_textures(path)
+
+
+def _check_glb(path: Path, size: int) -> None:
+    with path.open("rb") as f:
+        header = f.read(20)
+        if len(header) < 20 or header[:4] != b"glTF":
+            raise SceneError(f"{path} is not a binary glTF (no 'glTF' magic): the file is corrupt or has the wrong extension")
+        _, _, length, chunk_len, chunk_type = struct.unpack("<4sIIII", header)
+        if length > size:
+            raise SceneError(f"{path} is truncated: header says {length} bytes, file has {size}; download or export it again")
+        if chunk_type != 0x4E4F534A or 20 + chunk_len > size:
+            raise SceneError(f"{path} has a broken JSON chunk: the file is corrupt; export it again")
+        try:
+            doc = json.loads(f.read(chunk_len))
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise SceneError(f"{path} has a corrupt JSON chunk ({exc}); export it again") from exc
+    _check_gltf_json(doc, path)
+
+
+def _check_gltf_json(doc: dict, path: Path) -> None:
+    used = set(doc.get("extensionsRequired", [])) | set(doc.get("extensionsUsed", []))
+    compressed = sorted(used.intersection(_COMPRESSION_EXTENSIONS))
+    if compressed:
+        raise SceneError(
+            f"{path} uses {', '.join(compressed)}, which the loader cannot decode: write an uncompressed copy, "
+            f"e.g. `gltf-transform copy {path.name} plain.glb` or `gltfpack -i {path.name} -o plain.glb -noq`"
+        )
+    if not doc.get("meshes"):
+        raise SceneError(f"{path} holds no meshes: export the scene geometry into it")
+
+
+def _warn_missing_gltf_images(doc: dict, path: Path) -> None:
+    for image in doc.get("images", []):
+        uri = image.get("uri")
+        if uri and not uri.startswith("data:") and not (path.parent / uri).is_file():
+            warnings.warn(f"texture {path.parent / uri} referenced by {path} is missing: using the material colour", stacklevel=3)
+
+
+def _warn_missing_obj_textures(path: Path) -> None:
+    text = path.read_text(encoding="utf-8", errors="replace")
+    for lib in re.findall(r"^mtllib\s+(.+?)\s*$", text, flags=re.M):
+        mtl = path.parent / lib
+        if not mtl.is_file():
+            warnings.warn(f"material library {mtl} referenced by {path} is missing: using a default colour", stacklevel=3)
+            continue
+        for tex in re.findall(r"^\s*map_Kd\s+(?:-\S+\s+\S+\s+)*(.+?)\s*$", mtl.read_text(errors="replace"), flags=re.M):
+            if not (mtl.parent / tex).is_file():
+                warnings.warn(f"texture {mtl.parent / tex} referenced by {mtl} is missing: using the material colour", stacklevel=3)
+
+
+def _trimesh_load(path: Path):
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # trimesh's own warnings repeat what we report
+            return trimesh.load(str(path), process=False, maintain_order=True)
+    except Exception as exc:  # trimesh raises anything from IndexError to struct.error on corrupt files
+        raise SceneError(f"cannot parse {path}: {type(exc).__name__}: {exc}. The file is corrupt or not a {path.suffix} mesh") from exc
+
+
+# ----------------------------------------------------------------------------- flattening
+
+
+@dataclass
+class _Part:
+    name: str
+    vertices: np.ndarray
+    faces: np.ndarray
+    visual: object
+
+
+def _flatten(loaded, path: Path) -> list[_Part]:
+    """Every mesh instance of the file, with its node transform applied, in file order."""
+    parts: list[_Part] = []
+    if isinstance(loaded, trimesh.Trimesh):
+        parts.append(_Part(path.stem, np.asarray(loaded.vertices), np.asarray(loaded.faces), loaded.visual))
+    elif isinstance(loaded, trimesh.Scene):
+        for node in loaded.graph.nodes_geometry:
+            transform, geom_name = loaded.graph[node]
+            geom = loaded.geometry[geom_name]
+            if not isinstance(geom, trimesh.Trimesh) or len(geom.faces) == 0:
+                continue
+            v = trimesh.transform_points(np.asarray(geom.vertices, np.float64), transform)
+            parts.append(_Part(str(node), v, np.asarray(geom.faces), geom.visual))
+    if not parts:
+        raise SceneError(f"{path} contains no triangles (point clouds and lines are not scenes): export the surfaces as triangles")
+    return parts
+
+
+def _merge(parts: list[_Part], path: Path, notes: list[str]):
+    verts, faces, uvs, colors, mats, nodes = [], [], [], [], [], []
+    materials: list[Material] = []
+    texture_index: dict[int, int] = {}
+    offset = 0
+    for node_id, part in enumerate(parts):
+        f = part.faces.astype(np.int64)
+        uv, color, material = _part_colours(part, path, materials, texture_index, notes)
+        verts.append(part.vertices)
+        faces.append(f + offset)
+        uvs.append(uv)
+        colors.append(color)
+        mats.append(np.full(len(f), material, np.int32))
+        nodes.append(np.full(len(f), node_id, np.int32))
+        offset += len(part.vertices)
+    return (
+        np.concatenate(verts).astype(np.float64),
+        np.concatenate(faces).astype(np.int32),
+        np.concatenate(uvs).astype(np.float32),
+        np.concatenate(colors).astype(np.uint8),
+        np.concatenate(mats),
+        materials,
+        np.concatenate(nodes),
+        [p.name for p in parts],
+    )
+
+
+def _part_colours(part: _Part, path: Path, materials: list[Material], texture_index: dict[int, int], notes: list[str]):
+    """Per-corner UVs and colours of one part, and its texture's index (-1 for none)."""
+    n = len(part.faces)
+    corner_uv = np.zeros((n, 3, 2), np.float32)
+    visual = part.visual
+    if isinstance(visual, trimesh.visual.ColorVisuals):
+        if visual.kind == "vertex":
+            rgb = np.asarray(visual.vertex_colors)[:, :3][part.faces]
+        elif visual.kind == "face":
+            rgb = np.repeat(np.asarray(visual.face_colors)[:, None, :3], 3, axis=1)
+        else:
+            rgb = np.broadcast_to(_DEFAULT_GREY, (n, 3, 3))
+        return corner_uv, rgb, -1
+    if not isinstance(visual, trimesh.visual.TextureVisuals):
+        return corner_uv, np.broadcast_to(_DEFAULT_GREY, (n, 3, 3)), -1
+    material = visual.material
+    image, factor = _material_image_and_colour(material)
+    rgb = np.broadcast_to(factor, (n, 3, 3))
+    if image is None:
+        return corner_uv, rgb, -1
+    if visual.uv is None or len(visual.uv) != len(part.vertices):
+        notes.append(f"node {part.name}: texture without UVs, using the material colour")
+        return corner_uv, rgb, -1
+    key = id(image)
+    if key not in texture_index:
+        texture_index[key] = len(materials)
+        materials.append(Material(name=getattr(material, "name", None) or part.name, texture=_to_rgb(image)))
+    corner_uv = np.asarray(visual.uv, np.float32)[part.faces]
+    return corner_uv, rgb, texture_index[key]
+
+
+def _material_image_and_colour(material):
+    image = None
+    colour = _DEFAULT_GREY
+    if isinstance(material, trimesh.visual.material.PBRMaterial):
+        image = material.baseColorTexture
+        if material.baseColorFactor is not None:
+            colour = np.asarray(material.baseColorFactor)[:3]
+            if colour.dtype != np.uint8:
+                colour = np.clip(np.asarray(colour, float) * (255 if colour.max() <= 1 else 1), 0, 255)
+        elif image is not None:
+            colour = np.array([255, 255, 255])
+    elif isinstance(material, trimesh.visual.material.SimpleMaterial):
+        image = material.image
+        colour = np.asarray(material.diffuse)[:3] if image is None else np.array([255, 255, 255])
+    return image, np.asarray(colour, np.uint8)
+
+
+def _to_rgb(image) -> np.ndarray:
+    return np.ascontiguousarray(np.asarray(image.convert("RGB"), np.uint8))
+
+
+# ----------------------------------------------------------------------------- axes and units
+
+
+_Y_TO_Z = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+
+
+def _up_rotation(vertices: np.ndarray, faces: np.ndarray, up_axis: str) -> tuple[np.ndarray, str]:
+    """Rotation that takes the file's up axis to +Z.
+
+    Auto mode: indoor scenes are wider than they are tall, and their floors and ceilings
+    are large faces normal to the up axis; the axis (y or z) with the smaller extent wins
+    unless the extents are close, when the area of faces normal to each axis decides.
+    """
+    if up_axis == "z":
+        return np.eye(3), "z"
+    if up_axis == "y":
+        return _Y_TO_Z, "y"
+    extent = np.ptp(vertices, axis=0)
+    ey, ez = extent[1], extent[2]
+    if max(ey, ez) > 1.3 * min(ey, ez):
+        return (np.eye(3), "z") if ez <= ey else (_Y_TO_Z, "y")
+    tri = vertices[faces]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area = np.linalg.norm(n, axis=1)
+    unit = n / np.maximum(area, 1e-12)[:, None]
+    area_y = area[np.abs(unit[:, 1]) > 0.95].sum()
+    area_z = area[np.abs(unit[:, 2]) > 0.95].sum()
+    return (np.eye(3), "z") if area_z >= area_y else (_Y_TO_Z, "y")
+
+
+_UNIT_NAMES = {1.0: "metres", 0.01: "centimetres", 0.001: "millimetres"}
+
+
+def _unit_scale(vertices: np.ndarray, path: Path, unit_scale: str | float, notes: list[str]) -> float:
+    """Scale to metres: a building's height says its unit (a storey is about 3 m)."""
+    extent = np.ptp(vertices, axis=0)
+    if unit_scale != "auto":
+        scale = float(unit_scale)
+        notes.append(f"unit scale: {scale:g} (given)")
+        height = extent[2] * scale
+        if not 0.5 <= height <= 500 and extent.max() * scale > 1000:
+            raise SceneError(f"{path} is {height:.3g} m tall and {extent.max() * scale:.3g} m wide at scale {scale:g}: that is no indoor scene; check --scale")
+        return scale
+    height = extent[2] if extent[2] > 0.5 * extent[:2].min() / 20 else extent[:2].max() / 5
+    candidates = [s for s in _UNIT_NAMES if height * s >= 1.0] or [1.0]
+    scale = min(candidates, key=lambda s: abs(np.log(height * s / 3.0)))
+    if height * scale > 300 or extent.max() * scale > 5000:
+        raise SceneError(
+            f"{path} is {extent[2]:.3g} units tall and {extent.max():.3g} wide: no unit (m, cm, mm) makes it an indoor scene; pass --scale FACTOR"
+        )
+    if scale != 1.0:
+        notes.append(f"unit scale: {scale:g} (detected {_UNIT_NAMES[scale]}: the scene was {extent[2]:.1f} units tall)")
+    else:
+        notes.append("unit scale: 1 (metres)")
+    return scale
+
+
+# ----------------------------------------------------------------------------- semantics
+
+
+def _attach_mp3d_semantics(scene: Scene, rotation: np.ndarray, scale: float) -> bool:
+    """Use ``{id}_semantic.ply`` + ``{id}.house`` beside the mesh when both are there."""
+    stem = scene.path.stem
+    ply = scene.path.with_name(f"{stem}_semantic.ply")
+    house = scene.path.with_name(f"{stem}.house")
+    if not (ply.is_file() and house.is_file()):
+        return False
+    labels = read_house(house)
+    v, f, object_id = read_semantic_ply(ply)
+    v = (v.astype(np.float64) @ rotation.T * scale).astype(np.float32)
+    scene.face_instance, how = transfer_face_labels(scene.vertices, scene.faces, v, f, object_id)
+    scene.instance_category = labels.object_category
+    scene.instance_names = labels.object_name
+    scene.category_names = labels.category_names
+    scene.notes.append(f"semantics: {ply.name} + {house.name}; {how}")
+    return True
+
+
+def _node_semantics(scene: Scene, node_names: list[str]) -> None:
+    """Plain meshes: an instance per glTF node, its category read from the node name."""
+    categories: dict[str, int] = {}
+    for node_id, name in enumerate(node_names):
+        label = category_from_node_name(name)
+        cat = categories.setdefault(label, len(categories))
+        scene.instance_category[node_id] = cat
+        scene.instance_names[node_id] = name
+    scene.category_names = {cat: label for label, cat in categories.items()}
+    scene.notes.append(f"semantics: {len(node_names)} instances from mesh nodes, {len(categories)} categories from node names")
+
+
+def category_from_node_name(name: str) -> str:
+    """The first word of a node name, e.g. ``'087_RoomWindow_01_009/l0v0'`` -> ``'roomwindow'``."""
+    for word in re.split(r"[^A-Za-z]+", name.split("://")[-1].split("/")[0]):
+        if len(word) > 1:
+            return word.lower()
+    return "object"

@@ -1,0 +1,176 @@
+"""Scenes, agents, sensors and coverage stitched together: the simulator the environments drive.
+
+A :class:`World` holds everything one scene needs and that every agent in it shares (the
+Embree structure, the navigable map, the renderer). A :class:`Simulator` moves N agents,
+each in one of several worlds, and renders them with one ray cast per world per step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from eme_nav.errors import ConfigError, NavigationError
+from eme_nav.render.camera import CameraConfig
+from eme_nav.render.renderer import Renderer, Views
+from eme_nav.scene.accel import RayCaster
+from eme_nav.scene.load import LoadConfig, load_scene
+from eme_nav.scene.mesh import Scene
+from eme_nav.scene.navmap import NavConfig, NavMap, build_navmap
+from eme_nav.sim.agent import ActionConfig, AgentState, Mover, StepResult
+from eme_nav.sim.coverage import CoverageConfig, CoverageTracker, GridFrame
+from eme_nav.sim.noisy_tv import NoisyTVConfig, add_noisy_tv
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Everything about the simulated agent and its sensors (Habitat's defaults throughout).
+
+    ``coverage.hfov`` and ``coverage.sensor_height`` are taken from ``camera`` so that the
+    depth-projected coverage always matches the images.
+    """
+
+    camera: CameraConfig = CameraConfig()
+    nav: NavConfig = NavConfig()
+    actions: ActionConfig = ActionConfig()
+    coverage: CoverageConfig = CoverageConfig()
+    load: LoadConfig = LoadConfig()
+    noisy_tv: bool = False
+    tv: NoisyTVConfig = NoisyTVConfig()
+
+    def __post_init__(self) -> None:
+        cov = replace(self.coverage, hfov=self.camera.hfov, sensor_height=self.camera.sensor_height)
+        object.__setattr__(self, "coverage", cov)
+
+
+class World:
+    """One scene and the structures all its agents share."""
+
+    def __init__(self, scene: Scene, config: SimConfig = SimConfig()):
+        caster = RayCaster(scene.vertices, scene.faces)
+        self.navmap: NavMap = build_navmap(scene.vertices, scene.faces, caster, config.nav, name=str(scene.path))
+        self.tv_texture: int | None = None
+        if config.noisy_tv:
+            scene, self.tv_texture = add_noisy_tv(scene, self.navmap, caster, config.tv)
+            caster = RayCaster(scene.vertices, scene.faces)
+        self.scene = scene
+        self.caster = caster
+        self.renderer = Renderer(scene, caster, config.camera)
+        self.refresh_tv(np.random.default_rng(0))
+        self.mover = Mover(self.navmap, caster, config.actions)
+        self.frame = GridFrame.from_navmap(self.navmap)
+
+    @classmethod
+    def load(cls, path: str | Path, config: SimConfig = SimConfig()) -> "World":
+        return cls(load_scene(path, config.load), config)
+
+    def refresh_tv(self, rng: np.random.Generator) -> None:
+        """New noise on the screen: called once per simulator step."""
+        if self.tv_texture is not None:
+            h, w = self.renderer.texture_shape(self.tv_texture)
+            self.renderer.set_texture(self.tv_texture, rng.integers(0, 256, (h, w, 3), dtype=np.uint8))
+
+
+@dataclass
+class Agent:
+    """An agent's episode state: where it is, which world, what it has seen."""
+
+    world: int
+    state: AgentState
+    coverage: CoverageTracker
+    start: np.ndarray
+    steps: int = 0
+    collisions: int = 0
+    path: list[np.ndarray] = field(default_factory=list)
+
+
+class Simulator:
+    """N agents over a list of worlds; one batched render per world per step."""
+
+    def __init__(self, worlds: list[World], num_agents: int, config: SimConfig = SimConfig(), seed: int | None = None):
+        if not worlds:
+            raise ConfigError("Simulator needs at least one world (scene)")
+        if num_agents < 1:
+            raise ConfigError(f"num_agents must be >= 1, got {num_agents}")
+        self.worlds = worlds
+        self.config = config
+        self.num_agents = num_agents
+        self.agents: list[Agent | None] = [None] * num_agents
+        self._tv_rng = np.random.default_rng(seed)
+
+    def reset_agent(self, i: int, world: int, rng: np.random.Generator, position=None, yaw: float | None = None) -> Agent:
+        """Start agent ``i``'s episode in ``world`` at ``position`` (sampled when None)."""
+        w = self.worlds[world]
+        if position is None:
+            position = w.navmap.sample_navigable_point(rng)
+        else:
+            position = np.asarray(position, np.float64)
+            if position.shape != (3,) or not np.isfinite(position).all():
+                raise NavigationError(f"start position must be three finite numbers (x, y, z), got {position.tolist()}")
+            if not w.navmap.is_navigable(position):
+                raise NavigationError(
+                    f"start {np.round(position, 3).tolist()} is off the navigable map of {w.scene.path}: "
+                    "leave the position out to sample one, or pick a point from `eme-nav topdown`"
+                )
+        yaw = float(rng.uniform(0.0, 360.0)) if yaw is None else float(yaw) % 360.0
+        storey = w.navmap.storey_of(position)
+        tracker = CoverageTracker(1, w.frame, self.config.coverage)
+        s = w.navmap.storeys[storey]
+        tracker.reset(0, w.navmap.explorable_mask(position), s.navigable, s.height)
+        agent = Agent(world=world, state=AgentState(position=position.copy(), yaw_deg=yaw, storey=storey), coverage=tracker, start=position.copy())
+        agent.path.append(position.copy())
+        self.agents[i] = agent
+        return agent
+
+    def move(self, actions: np.ndarray) -> list[StepResult]:
+        """Apply one action per agent (batched per world)."""
+        actions = np.asarray(actions).reshape(-1)
+        results: list[StepResult | None] = [None] * self.num_agents
+        for w, idx in self._groups().items():
+            self.worlds[w].refresh_tv(self._tv_rng)
+            res = self.worlds[w].mover.step_batch([self.agents[i].state for i in idx], actions[idx])
+            for i, r in zip(idx, res):
+                results[i] = r
+                a = self.agents[i]
+                a.steps += 1
+                a.collisions += int(r.collided)
+                a.path.append(a.state.position.copy())
+        return results  # type: ignore[return-value]
+
+    def observe(self, rgb: bool = True, agents: np.ndarray | None = None) -> Views:
+        """Render the views of ``agents`` (all by default) and update their coverage with them.
+
+        Rows of agents not asked for are left uninitialised.
+        """
+        h, w = self.config.camera.height, self.config.camera.width
+        n = self.num_agents
+        out = Views(
+            rgb=np.empty((n, h, w, 3), np.uint8) if rgb else None,
+            depth=np.empty((n, h, w), np.float32),
+            instance=np.empty((n, h, w), np.int32),
+            category=np.empty((n, h, w), np.int32),
+        )
+        for world, idx in self._groups(agents).items():
+            wd = self.worlds[world]
+            pos = np.stack([self.agents[i].state.position for i in idx])
+            yaw = np.array([self.agents[i].state.yaw_deg for i in idx])
+            views = wd.renderer.render(pos, yaw, rgb=rgb)
+            for k, i in enumerate(idx):
+                if rgb:
+                    out.rgb[i] = views.rgb[k]
+                out.depth[i] = views.depth[k]
+                out.instance[i] = views.instance[k]
+                out.category[i] = views.category[k]
+                self.agents[i].coverage.update(pos[k : k + 1], yaw[k : k + 1], views.depth[k : k + 1])
+        return out
+
+    def _groups(self, agents: np.ndarray | None = None) -> dict[int, np.ndarray]:
+        """Agent indices per world, so each world renders its agents in one call."""
+        if any(a is None for a in self.agents):
+            missing = [i for i, a in enumerate(self.agents) if a is None]
+            raise RuntimeError(f"agents {missing} were never reset")
+        idx = np.arange(self.num_agents) if agents is None else np.asarray(agents).reshape(-1)
+        worlds = np.array([self.agents[i].world for i in idx])
+        return {int(w): idx[worlds == w] for w in np.unique(worlds)}
