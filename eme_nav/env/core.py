@@ -48,7 +48,7 @@ def observation_space(config: EnvConfig) -> spaces.Dict:
     parts = {
         "rgb": spaces.Box(0, 255, (h, w, 3), np.uint8),
         "depth": spaces.Box(0.0, cam.max_depth, (h, w, 1), np.float32),
-        "pose": spaces.Box(-np.inf, np.inf, (4,), np.float32),
+        "pose": spaces.Box(np.array([-1e4, -1e4, -1e4, 0.0], np.float32), np.array([1e4, 1e4, 1e4, 360.0], np.float32)),
     }
     if config.semantic:
         big = np.iinfo(np.int32).max
@@ -100,6 +100,9 @@ class ExploreCore:
         sim = self.ensure_sim(int(rng.integers(2**31)))
         sim.reset_agent(i, world, rng, options.get("position"), options.get("yaw"))
         self.steps[i] = 0
+
+    def observe(self, agents: np.ndarray | None = None) -> Views:
+        return self.sim.observe(rgb=True, semantic=self.config.semantic, agents=agents)
 
     def check_actions(self, actions: np.ndarray) -> np.ndarray:
         actions = np.asarray(actions).reshape(-1)

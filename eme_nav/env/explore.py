@@ -35,7 +35,7 @@ class ExploreEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         self.core.reset_agent(0, self.np_random, options)
-        views = self.core.sim.observe()
+        views = self.core.observe()
         self._last_rgb = views.rgb[0]
         return self.core.observation(views, 0), self.core.info(0)
 
@@ -43,7 +43,7 @@ class ExploreEnv(gym.Env):
         actions = self.core.check_actions(np.asarray([action]))
         result = self.core.sim.move(actions)[0]
         self.core.steps[0] += 1
-        views = self.core.sim.observe()
+        views = self.core.observe()
         self._last_rgb = views.rgb[0]
         terminated = bool(result.stopped)
         truncated = bool(self.core.steps[0] >= self.config.max_steps) and not terminated

@@ -40,7 +40,7 @@ class ExploreVectorEnv(VectorEnv):
             self._rngs = [np.random.default_rng(s) for s in seed]
         for i in range(self.num_envs):
             self.core.reset_agent(i, self._rngs[i], options)
-        views = self.core.sim.observe()
+        views = self.core.observe()
         return self._batch(views), self._infos(np.zeros(self.num_envs, bool))
 
     def step(self, actions):
@@ -49,7 +49,7 @@ class ExploreVectorEnv(VectorEnv):
         actions = self.core.check_actions(actions)
         results = self.core.sim.move(actions)
         self.core.steps += 1
-        views = self.core.sim.observe()
+        views = self.core.observe()
         collided = np.array([r.collided for r in results])
         rewards = np.array([self.core.reward(i) for i in range(self.num_envs)], np.float32)
         terminated = np.array([r.stopped for r in results])
@@ -63,7 +63,7 @@ class ExploreVectorEnv(VectorEnv):
             for i in done:
                 final_obs[i] = {k: v[i].copy() for k, v in obs.items()}
                 self.core.reset_agent(i, self._rngs[i], None)
-            fresh = self._batch(self.core.sim.observe(agents=done))  # the new episodes' first views
+            fresh = self._batch(self.core.observe(agents=done))  # the new episodes' first views
             for k, v in fresh.items():
                 obs[k][done] = v[done]
             infos = self._infos(collided)

@@ -19,8 +19,8 @@ class Views:
 
     rgb: np.ndarray | None
     depth: np.ndarray
-    instance: np.ndarray
-    category: np.ndarray
+    instance: np.ndarray | None
+    category: np.ndarray | None
 
 
 class Renderer:
@@ -52,25 +52,28 @@ class Renderer:
         """The ``(N, H*W, 6)`` rays of the agents' cameras."""
         return world_rays(self.camera, positions, yaws, self._offsets)
 
-    def render(self, positions: np.ndarray, yaws: np.ndarray, rgb: bool = True) -> Views:
-        """Views of agents at base ``positions`` (N, 3) looking along ``yaws`` (N,) degrees."""
+    def render(self, positions: np.ndarray, yaws: np.ndarray, rgb: bool = True, semantic: bool = True) -> Views:
+        """Views of agents at base ``positions`` (N, 3) looking along ``yaws`` (N,) degrees.
+
+        Depth is always produced; ``rgb`` and ``semantic`` can be skipped when not needed.
+        """
         rays = self.rays(positions, yaws)
         n = rays.shape[0]
         t, prim, bary = self.caster.cast_raw(rays.reshape(-1, 6))
         t, prim, bary = t.reshape(-1), prim.reshape(-1), bary.reshape(-1, 2)
         count = t.shape[0]
-        colour = np.empty((count, 3), np.uint8)
+        colour = np.empty((count if rgb else 1, 3), np.uint8)
         depth = np.empty(count, np.float32)
-        instance = np.empty(count, np.int32)
-        category = np.empty(count, np.int32)
+        instance = np.empty(count if semantic else 1, np.int32)
+        category = np.empty(count if semantic else 1, np.int32)
         a = self._atlas
         shade(t, prim, bary, self._corner_uv, self._corner_color, self._face_material, a.data, a.offset, a.width,
               a.height, self._face_instance, self._face_category, np.float32(self.camera.max_depth), rgb,
-              colour, depth, instance, category)
+              semantic, colour, depth, instance, category)
         h, w = self.camera.height, self.camera.width
         return Views(
             rgb=colour.reshape(n, h, w, 3) if rgb else None,
             depth=depth.reshape(n, h, w),
-            instance=instance.reshape(n, h, w),
-            category=category.reshape(n, h, w),
+            instance=instance.reshape(n, h, w) if semantic else None,
+            category=category.reshape(n, h, w) if semantic else None,
         )

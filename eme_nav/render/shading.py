@@ -41,22 +41,24 @@ def _shrink(texture: np.ndarray, max_size: int) -> np.ndarray:
 
 @njit(parallel=True, cache=True, fastmath=True)
 def shade(t, prim, bary, corner_uv, corner_color, face_material, tex_data, tex_offset, tex_w, tex_h,
-          face_instance, face_category, max_depth, want_rgb, rgb, depth, instance, category):  # pragma: no cover - compiled
+          face_instance, face_category, max_depth, want_rgb, want_semantic, rgb, depth, instance, category):  # pragma: no cover - compiled
     invalid = np.uint32(INVALID_ID)
     for i in prange(t.shape[0]):
         f = prim[i]
         if f == invalid:
             depth[i] = 0.0
-            instance[i] = -1
-            category[i] = -1
+            if want_semantic:
+                instance[i] = -1
+                category[i] = -1
             if want_rgb:
                 rgb[i, 0] = 0
                 rgb[i, 1] = 0
                 rgb[i, 2] = 0
             continue
         depth[i] = min(t[i], max_depth)
-        instance[i] = face_instance[f]
-        category[i] = face_category[f]
+        if want_semantic:
+            instance[i] = face_instance[f]
+            category[i] = face_category[f]
         if not want_rgb:
             continue
         b1 = bary[i, 0]

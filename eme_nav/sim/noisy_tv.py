@@ -46,24 +46,36 @@ def add_noisy_tv(scene: Scene, navmap: NavMap, caster: RayCaster, config: NoisyT
     z = float(storey.height[centre[0], centre[1]]) + config.bottom + config.height / 2
     angles = np.radians(np.arange(0, 360, 5.0))
     dirs = np.stack([np.cos(angles), np.sin(angles), np.zeros_like(angles)], 1)
-    rays = np.concatenate([np.broadcast_to([xy[0], xy[1], z], dirs.shape), dirs], 1)
-    hits = caster.cast(rays)
-    ok = np.isfinite(hits.t) & (hits.t <= 8.0) & (np.abs(hits.normal[:, 2]) < 0.1)
-    if not ok.any():
-        raise NavigationError(f"{scene.path}: no wall within 8 m of the main room's centre for the Noisy-TV screen")
-    k = int(np.argmax(np.where(ok, hits.t, -1.0)))
-    normal = hits.normal[k].astype(np.float64)
-    if normal @ dirs[k] > 0:  # face the viewer whatever the wall's winding
+    eye = np.array([xy[0], xy[1], z])
+    hits = caster.cast(np.concatenate([np.broadcast_to(eye, dirs.shape), dirs], 1))
+    candidates = np.flatnonzero(np.isfinite(hits.t) & (hits.t <= 8.0) & (np.abs(hits.normal[:, 2]) < 0.1))
+    for k in candidates[np.argsort(-hits.t[candidates], kind="stable")]:
+        quad = _screen_on_wall(caster, eye + dirs[k] * hits.t[k], hits.normal[k], dirs[k], config)
+        if quad is not None:
+            return _with_screen(scene, quad, config.texels), len(scene.materials)
+    raise NavigationError(f"{scene.path}: no flat wall within 8 m of the main room's centre fits a "
+                          f"{config.width} x {config.height} m Noisy-TV screen")
+
+
+def _screen_on_wall(caster: RayCaster, hit: np.ndarray, normal: np.ndarray, towards: np.ndarray,
+                    config: NoisyTVConfig) -> np.ndarray | None:
+    """The screen's corners, centred on ``hit``, or None when the wall is not flat under all of it."""
+    normal = np.asarray(normal, np.float64).copy()
+    if normal @ towards > 0:  # face the viewer whatever the wall's winding
         normal = -normal
     normal[2] = 0.0
     normal /= np.linalg.norm(normal)
-    centre_3d = rays[k, :3] + dirs[k] * hits.t[k] + normal * config.gap
     right = np.cross(normal, [0.0, 0.0, 1.0])
-    half_w, half_h = config.width / 2, config.height / 2
     up = np.array([0.0, 0.0, 1.0])
-    quad = np.array([centre_3d - right * half_w - up * half_h, centre_3d + right * half_w - up * half_h,
-                     centre_3d + right * half_w + up * half_h, centre_3d - right * half_w + up * half_h], np.float32)
-    return _with_screen(scene, quad, config.texels), len(scene.materials)
+    corners = np.array([hit + right * sx * config.width / 2 + up * sz * config.height / 2
+                        for sx, sz in ((-1, -1), (1, -1), (1, 1), (-1, 1))])
+    probe = np.concatenate([corners + normal * 0.3, np.broadcast_to(-normal, corners.shape)], 1)
+    front = hit + normal * 0.05  # and nothing beside the screen: no side wall cutting into it
+    sideways = np.array([np.r_[front, right], np.r_[front, -right]])
+    t = caster.cast(np.concatenate([probe, sideways])).t
+    if not (np.all(np.abs(t[:4] - 0.3) < 0.02) and np.all(t[4:] > config.width / 2)):
+        return None
+    return (corners + normal * config.gap).astype(np.float32)
 
 
 def _with_screen(scene: Scene, quad: np.ndarray, texels: int) -> Scene:

@@ -139,7 +139,7 @@ class Simulator:
                 a.path.append(a.state.position.copy())
         return results  # type: ignore[return-value]
 
-    def observe(self, rgb: bool = True, agents: np.ndarray | None = None) -> Views:
+    def observe(self, rgb: bool = True, semantic: bool = True, agents: np.ndarray | None = None) -> Views:
         """Render the views of ``agents`` (all by default) and update their coverage with them.
 
         Rows of agents not asked for are left uninitialised.
@@ -149,20 +149,21 @@ class Simulator:
         out = Views(
             rgb=np.empty((n, h, w, 3), np.uint8) if rgb else None,
             depth=np.empty((n, h, w), np.float32),
-            instance=np.empty((n, h, w), np.int32),
-            category=np.empty((n, h, w), np.int32),
+            instance=np.empty((n, h, w), np.int32) if semantic else None,
+            category=np.empty((n, h, w), np.int32) if semantic else None,
         )
         for world, idx in self._groups(agents).items():
             wd = self.worlds[world]
             pos = np.stack([self.agents[i].state.position for i in idx])
             yaw = np.array([self.agents[i].state.yaw_deg for i in idx])
-            views = wd.renderer.render(pos, yaw, rgb=rgb)
+            views = wd.renderer.render(pos, yaw, rgb=rgb, semantic=semantic)
+            if rgb:
+                out.rgb[idx] = views.rgb
+            out.depth[idx] = views.depth
+            if semantic:
+                out.instance[idx] = views.instance
+                out.category[idx] = views.category
             for k, i in enumerate(idx):
-                if rgb:
-                    out.rgb[i] = views.rgb[k]
-                out.depth[i] = views.depth[k]
-                out.instance[i] = views.instance[k]
-                out.category[i] = views.category[k]
                 self.agents[i].coverage.update(pos[k : k + 1], yaw[k : k + 1], views.depth[k : k + 1])
         return out
 
