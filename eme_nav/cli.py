@@ -162,10 +162,26 @@ def cmd_bench_render(args) -> int:
 
 
 def cmd_generate(args) -> int:
-    from eme_nav.scene.generate import generate_house
+    import shutil
 
-    path = generate_house(args.seed, Path(args.out), args.id or f"house_{args.seed:04d}")
-    print(f"wrote {path}")
+    from eme_nav.scene.generate import BENCHMARK_CONFIG, DEFAULT_SPLITS, check_splits, generate_house, generate_splits
+
+    out = Path(args.out)
+    start = time.perf_counter()
+    if args.splits and args.check:
+        problems = check_splits(out)
+        for p in problems:
+            print(f"MISMATCH {p}", file=sys.stderr)
+        print(f"{'FAILED' if problems else 'OK'}: checked {out} in {time.perf_counter() - start:.1f} s")
+        return 1 if problems else 0
+    if args.splits:
+        for split in DEFAULT_SPLITS:
+            shutil.rmtree(out / split, ignore_errors=True)
+        print(f"wrote {generate_splits(out)} in {time.perf_counter() - start:.1f} s")
+        return 0
+    config = BENCHMARK_CONFIG if args.benchmark else None
+    path = generate_house(args.seed, out, args.id or f"house_{args.seed:04d}", config)
+    print(f"wrote {path} in {time.perf_counter() - start:.1f} s")
     return 0
 
 
@@ -216,9 +232,12 @@ def build_parser() -> argparse.ArgumentParser:
     br.add_argument("--json", action="store_true")
     br.set_defaults(func=cmd_bench_render)
 
-    gen = sub.add_parser("generate", help="generate one procedural MP3D-style house")
+    gen = sub.add_parser("generate", help="generate procedural MP3D-style houses (one, or the shipped splits)")
     gen.add_argument("--seed", type=int, default=0)
-    gen.add_argument("--id", default=None)
+    gen.add_argument("--id", default=None, help="house id (default house_SEED)")
+    gen.add_argument("--benchmark", action="store_true", help="the >= 1M-triangle benchmark configuration")
+    gen.add_argument("--splits", action="store_true", help="regenerate train/val/test and manifest.json under --out")
+    gen.add_argument("--check", action="store_true", help="with --splits: verify the files regenerate byte for byte")
     gen.add_argument("--out", default="generated")
     gen.set_defaults(func=cmd_generate)
     return parser

@@ -62,7 +62,7 @@ def write_png(path: str | Path, rgb: np.ndarray) -> Path:
 def colorize_ids(ids: np.ndarray) -> np.ndarray:
     """A stable colour per id (``-1``, nothing, is black): for semantic images."""
     ids = np.asarray(ids, np.int64)
-    h = (ids * 2654435761) & 0xFFFFFF
+    h = ((ids + 1) * 2654435761) & 0xFFFFFF
     rgb = np.stack([(h >> 16) & 255, (h >> 8) & 255, h & 255], -1).astype(np.uint8)
     rgb[ids < 0] = 0
     return rgb
