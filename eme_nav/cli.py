@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 import time
 from pathlib import Path
@@ -153,6 +154,38 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def cmd_train(args) -> int:
+    from eme_nav.training.train import TrainConfig, train
+
+    config = TrainConfig(scenes=args.scenes, bonus=args.bonus, total_steps=args.steps, num_envs=args.envs, seed=args.seed,
+                         resolution=args.resolution, semantic=args.semantic, recurrent=args.recurrent, reward=args.reward,
+                         checkpoint_every=args.checkpoint_every, max_scale=args.max_scale, bonus_coef=args.bonus_coef)
+    ckpt = train(config, args.out, resume=args.resume, progress=not args.quiet)
+    print(f"wrote {ckpt}, {Path(args.out) / 'metrics.csv'}, {Path(args.out) / 'config.json'}, TensorBoard logs in {Path(args.out) / 'tb'}")
+    return 0
+
+
+def cmd_eval(args) -> int:
+    from eme_nav.training.evaluate import evaluate, make_agent
+
+    agent, env_config = make_agent(args.checkpoint, args.agent)
+    result = evaluate(agent, args.scenes, args.episodes, args.seed, env_config, out=args.out, progress=not args.quiet,
+                      episode_steps=args.steps, noisy_tv=args.noisy_tv)
+    if args.json:
+        print(json.dumps({k: v for k, v in result.items() if k != "episodes"}, indent=2))
+        return 0
+    name = args.checkpoint or args.agent
+    print(f"{name}: {result['overall']['episodes']} episodes of {result['episode_steps']} steps")
+    for scene, r in result["per_scene"].items():
+        c, m = r["coverage"], r["explored_m2"]
+        print(f"  {Path(scene).parent.name:<16} coverage {c['mean']:.3f} ± {c['std']:.3f}   explored {m['mean']:.1f} ± {m['std']:.1f} m²")
+    c, m = result["overall"]["coverage"], result["overall"]["explored_m2"]
+    print(f"  {'overall':<16} coverage {c['mean']:.3f} ± {c['std']:.3f}   explored {m['mean']:.1f} ± {m['std']:.1f} m²")
+    if args.out:
+        print(f"wrote {Path(args.out) / 'eval.json'} and maps in {Path(args.out) / 'maps'}")
+    return 0
+
+
 def cmd_bench_render(args) -> int:
     from eme_nav.bench import bench_render
 
@@ -206,6 +239,7 @@ def build_parser() -> argparse.ArgumentParser:
     ren = sub.add_parser("render", help="render RGB, depth and semantic views from one pose")
     _add_scene_args(ren)
     ren.add_argument("--position", help="X,Y,Z of the agent's base (default: a sampled navigable point)")
+    ren._negative_number_matcher = re.compile(r"^-\.?\d")  # `--position -1.5,2,0`: argparse took it for an option
     ren.add_argument("--yaw", type=float, default=0.0, help="heading in degrees, 0 = +X, counter-clockwise")
     ren.add_argument("--width", type=int, default=128)
     ren.add_argument("--height", type=int, default=128)
@@ -221,6 +255,41 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--out", default="demo_out")
     demo.set_defaults(func=cmd_demo)
+
+    tr = sub.add_parser("train", help="reward-free PPO with an exploration bonus on training scenes")
+    tr.add_argument("--bonus", default="eme", help="none, eme, eme-static, eme-ep")
+    tr.add_argument("--scenes", default="train", help="a split name, a folder of scenes, or a scene")
+    tr.add_argument("--steps", type=int, default=100_000, help="environment steps over all envs")
+    tr.add_argument("--envs", type=int, default=8)
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--resolution", type=int, default=64)
+    tr.add_argument("--semantic", action="store_true", help="feed the category image to the encoder")
+    tr.add_argument("--recurrent", action="store_true", help="add a GRU after the CNN")
+    reward = tr.add_mutually_exclusive_group()
+    reward.add_argument("--reward-free", dest="reward", action="store_const", const="none", help="no extrinsic reward (default)")
+    reward.add_argument("--reward", dest="reward", choices=["none", "coverage"], help="coverage: new m² per step")
+    tr.set_defaults(reward="none")
+    tr.add_argument("--bonus-coef", type=float, default=1.0)
+    tr.add_argument("--max-scale", type=float, default=30.0, help="EME's M")
+    tr.add_argument("--checkpoint-every", type=int, default=10, help="updates between checkpoints")
+    tr.add_argument("--resume", action="store_true", help="continue from OUT/ckpt.pt with the same settings")
+    tr.add_argument("--quiet", action="store_true", help="no progress bar")
+    tr.add_argument("--out", required=True)
+    tr.set_defaults(func=cmd_train)
+
+    ev = sub.add_parser("eval", help="coverage of a checkpoint or a reference agent on (unseen) scenes")
+    who = ev.add_mutually_exclusive_group(required=True)
+    who.add_argument("--checkpoint")
+    who.add_argument("--agent", choices=["random", "frontier"])
+    ev.add_argument("--scenes", default="test")
+    ev.add_argument("--episodes", type=int, default=3, help="episodes per scene")
+    ev.add_argument("--steps", type=int, default=500, help="episode length")
+    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--noisy-tv", action="store_true", help="evaluate with the Noisy-TV screen on")
+    ev.add_argument("--json", action="store_true")
+    ev.add_argument("--quiet", action="store_true")
+    ev.add_argument("--out", help="write eval.json and a top-down PNG per episode here")
+    ev.set_defaults(func=cmd_eval)
 
     bench = sub.add_parser("bench", help="benchmarks").add_subparsers(dest="bench_command", required=True)
     br = bench.add_parser("render", help="frames/s of the raw cast, depth, RGB-D, RGB-D+semantic and a full env step")

@@ -18,12 +18,19 @@ from eme_nav.env.core import EnvConfig, ExploreCore, action_space, observation_s
 
 
 class ExploreVectorEnv(VectorEnv):
-    """``num_envs`` agents over the same scene list; each draws its own scene at every reset."""
+    """``num_envs`` agents over the same scene list; each draws its own scene at every reset.
+
+    With ``autoreset=False`` finished episodes are left as they are (``AutoresetMode.DISABLED``):
+    the simulator still holds each agent's path and explored map, e.g. for drawing them.
+    """
 
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
 
-    def __init__(self, num_envs: int, scenes="train", config: EnvConfig | None = None):
+    def __init__(self, num_envs: int, scenes="train", config: EnvConfig | None = None, autoreset: bool = True):
         self.config = config or EnvConfig()
+        self.autoreset = autoreset
+        if not autoreset:  # the caller resets; finished agents keep their episode for inspection
+            self.metadata = {**self.metadata, "autoreset_mode": AutoresetMode.DISABLED}
         self.num_envs = int(num_envs)
         self.core = ExploreCore(scenes, self.num_envs, self.config)
         self.single_observation_space = observation_space(self.config)
@@ -57,7 +64,7 @@ class ExploreVectorEnv(VectorEnv):
         obs = self._batch(views)
         infos = self._infos(collided)
         done = np.flatnonzero(terminated | truncated)
-        if done.size:
+        if done.size and self.autoreset:
             final_obs = np.full(self.num_envs, None, dtype=object)
             final_info = {key: value.copy() for key, value in infos.items()}
             for i in done:
@@ -73,14 +80,15 @@ class ExploreVectorEnv(VectorEnv):
         return obs, rewards, terminated, truncated, infos
 
     def _batch(self, views) -> dict[str, np.ndarray]:
+        """The views as a batched observation (the renderer's arrays are fresh each step: no copies)."""
         obs = {
-            "rgb": views.rgb.copy(),
-            "depth": views.depth[..., None].copy(),
+            "rgb": views.rgb,
+            "depth": views.depth[..., None],
             "pose": np.array([[*a.state.position, a.state.yaw_deg] for a in self.core.sim.agents], np.float32),
         }
         if self.config.semantic:
-            obs["semantic"] = views.instance[..., None].copy()
-            obs["category"] = views.category[..., None].copy()
+            obs["semantic"] = views.instance[..., None]
+            obs["category"] = views.category[..., None]
         return obs
 
     def _infos(self, collided: np.ndarray) -> dict[str, np.ndarray]:

@@ -253,7 +253,13 @@ def build_navmap(
             len(storeys), {key: v[sel] for key, v in cand.items()}, caster, config, origin, shape,
             (float(edges[k]), float(edges[k + 1])),
         )
-        storeys.append(s)
+        if s.navigable.any():  # a level of narrow strips can vanish under the radius erosion
+            storeys.append(s)
+    if not storeys:
+        raise NavigationError(
+            f"{name} has floor, but none of it stays navigable after keeping {config.agent_radius} m "
+            "(agent_radius) from walls and ledges: is the scale right (metres)?"
+        )
     return NavMap(config=config, origin=origin, shape=shape, storeys=storeys)
 
 
@@ -316,15 +322,15 @@ def _levels(cand: dict[str, np.ndarray], config: NavConfig) -> tuple[np.ndarray,
     if z.size == 0:
         return np.zeros(0), np.zeros(0, bool)
     bin_m = 0.02
-    edges = np.arange(z.min() - bin_m, z.max() + 2 * bin_m, bin_m)
+    half = max(1, int(round(config.max_climb / bin_m)))
+    edges = np.arange(z.min() - (half + 1) * bin_m, z.max() + (half + 2) * bin_m, bin_m)  # pad past the window
     mass = np.histogram(z, edges)[0] * config.cell_size**2
     centres = 0.5 * (edges[1:] + edges[:-1])
-    half = max(1, int(round(config.max_climb / bin_m)))
-    smooth = np.convolve(mass, np.ones(2 * half + 1), mode="same")
+    smooth = np.convolve(mass, np.ones(2 * half + 1), mode="same")  # area within ±max_climb of each bin
     levels = []
     while smooth.size and smooth.max() >= max(config.min_storey_area, 1e-12):  # one pass per storey
         peak = centres[int(np.argmax(smooth))]
-        near = np.abs(z - peak) <= config.max_climb
+        near = np.abs(z - peak) <= config.max_climb + bin_m
         level = float(np.median(z[near]))
         levels.append(level)
         smooth[np.abs(centres - level) < config.agent_height] = -np.inf

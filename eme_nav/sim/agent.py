@@ -120,7 +120,7 @@ class Mover:
             for k, i in enumerate(fwd):
                 states[i].position = new_pos[k]
         for i, st in enumerate(states):
-            st.yaw_deg = (st.yaw_deg + turn[i]) % 360.0
+            st.yaw_deg = float((st.yaw_deg + turn[i]) % 360.0)
         return [StepResult(bool(collided[i]), float(moved[i]), bool(ids[i] == STOP)) for i in range(ids.size)]
 
     def _forward(self, pos: np.ndarray, yaw: np.ndarray, storey: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -179,7 +179,8 @@ class Mover:
             normal = np.where(np.isfinite(np.min(t, axis=2))[..., None], normal, 0.0)
         else:
             t, normal = self.caster.distance(rays), None
-        return np.clip(np.min(t, axis=2) - radius, 0.0, length), normal
+        # A 0.1 mm skin keeps float32 hit distances from creeping the agent into the wall.
+        return np.clip(np.min(t, axis=2) - radius - 1e-4, 0.0, length), normal
 
     def _walk(
         self, pos: np.ndarray, h0: np.ndarray, comp: np.ndarray, storey: np.ndarray,

@@ -1,0 +1,1 @@
+"""Exploration bonuses, one file each, behind :class:`eme_nav.bonus.base.Bonus`."""

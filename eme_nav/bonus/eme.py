@@ -1,0 +1,274 @@
+"""EME: the Effective Metric-based Exploration bonus (the paper's Eq. 9-10 and Algorithm 1).
+
+``b_{t+1} = d_E(s_t, s_{t+1}) * clamp(zeta~(s_t, a_t), 1, M)`` with
+
+* ``d_E(s_i, s_j) = || phi(s_i) - phi(s_j) ||_1`` on the embeddings of the metric network
+  ``phi`` (its own CNN). L1 is the bisimulation-metric choice of DBC: any norm of an embedding
+  difference is a pseudo-metric (symmetric, zero on identical states, triangle inequality)
+  by construction, and unlike L2 its gradient is defined when two embeddings coincide — which
+  the permuted pairs of Eq. 9 produce whenever a state is paired with itself.
+* ``phi`` regressed by Eq. 9 on pairs (s_i, s_j) from permuting a minibatch:
+  ``target = sqrt(max(|r_i - r_j|^2 - zeta_i - zeta_j, 0)) + gamma * d_target(s'_i, s'_j)
+  + gamma * KL(pi(.|s_i) || pi(.|s_j))``, the bootstrapped term from a Polyak-averaged target
+  copy of ``phi`` and the KL from the current policy, both without gradient.
+* ``zeta`` the variance of an ensemble of K reward models ``g(s, a; eta_k)`` (each its own
+  initialisation and bootstrap resample, trained by MSE to the environment reward — 0 in
+  reward-free runs, where their disagreement on unseen states is the novelty signal).
+* ``zeta~ = zeta / mean zeta`` — the scale on which zeta is clamped. Raw variance of rewards
+  in [0, 1] sits far below 1, so ``clamp(zeta, 1, M)`` would be 1 always (the public
+  release's defect, FIELD_NOTES §1). Dividing by the running mean of zeta over recent
+  rollouts puts a typical state at 1: well-visited states (below average disagreement) get
+  the floor factor 1, novel ones get up to M = 30.
+
+Ablations: ``scale="static"`` (EME-Static, factor 1) and ``scale="episodic"`` (EME-EP,
+``1 / sqrt(N_ep(s_{t+1}))`` with the pose-keyed episodic count of :mod:`eme_nav.bonus.counts`).
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from eme_nav.bonus.base import Bonus
+from eme_nav.bonus.counts import CountConfig, EpisodicCounter
+from eme_nav.errors import ConfigError
+from eme_nav.rl.encoder import SimpleCNN
+from eme_nav.rl.policy import ActorCritic
+from eme_nav.rl.storage import Transitions
+
+SCALES = ("zeta", "static", "episodic")
+
+
+@dataclass(frozen=True)
+class EMEConfig:
+    """EME's settings.
+
+    Attributes:
+        max_scale: M, the largest scaling factor (30 in the paper's Habitat runs).
+        ensemble: K reward models (6, the paper's default).
+        scale: ``"zeta"`` (EME), ``"static"`` (EME-Static) or ``"episodic"`` (EME-EP).
+        embedding / hidden: metric embedding size and the metric CNN's hidden size.
+        gamma: the metric's discount (the RL discount, 0.99).
+        lr: Adam learning rate of the metric network and the reward models.
+        target_tau: Polyak rate of the metric's target copy, per gradient step.
+        minibatch / updates: pairs per gradient step and gradient steps per rollout.
+        zeta_momentum: EMA rate of the running mean of zeta that sets the scale.
+        counts: pose discretisation for ``scale="episodic"``.
+    """
+
+    max_scale: float = 30.0
+    ensemble: int = 6
+    scale: str = "zeta"
+    embedding: int = 64
+    hidden: int = 256
+    gamma: float = 0.99
+    lr: float = 1e-4
+    target_tau: float = 0.01
+    minibatch: int = 128
+    updates: int = 4
+    zeta_momentum: float = 0.9
+    counts: CountConfig = CountConfig()
+
+    def __post_init__(self) -> None:
+        if self.scale not in SCALES:
+            raise ConfigError(f"EMEConfig.scale={self.scale!r}: use one of {SCALES}")
+        if self.max_scale < 1:
+            raise ConfigError(f"EMEConfig.max_scale={self.max_scale!r}: M must be >= 1")
+        if self.ensemble < 2:
+            raise ConfigError(f"EMEConfig.ensemble={self.ensemble!r}: a variance needs at least 2 models")
+        if not 0 < self.target_tau <= 1 or not 0 <= self.zeta_momentum < 1:
+            raise ConfigError("EMEConfig.target_tau must be in (0, 1] and zeta_momentum in [0, 1)")
+
+
+class RewardEnsemble(nn.Module):
+    """K small CNNs ``g(s, .; eta_k) -> R^A`` evaluated together in one pass.
+
+    All models see the same input, so their first convolutions are one dense convolution with
+    K times the channels (exactly K independent first layers), the second is grouped, and the
+    linear layers are batched per model; every model is initialised independently. Bootstrap
+    resampling is done by per-model sample weights (multinomial counts), so no input is
+    duplicated.
+    """
+
+    def __init__(self, in_channels: int, height: int, width: int, num_actions: int, k: int, hidden: int = 64):
+        super().__init__()
+        self.k = k
+        self.convs = nn.Sequential(
+            nn.Conv2d(in_channels, k * 8, 8, stride=4), nn.ReLU(),
+            nn.Conv2d(k * 8, k * 16, 4, stride=2, groups=k), nn.ReLU(),
+        )
+        with torch.no_grad():
+            flat = self.convs(torch.zeros(1, in_channels, height, width)).shape[1:].numel() // k
+        self.w1 = nn.Parameter(torch.empty(k, flat, hidden))
+        self.b1 = nn.Parameter(torch.zeros(k, hidden))
+        self.w2 = nn.Parameter(torch.empty(k, hidden, num_actions))
+        self.b2 = nn.Parameter(torch.zeros(k, num_actions))
+        for w in (self.w1, self.w2):
+            for i in range(k):
+                nn.init.kaiming_uniform_(w.data[i].T, a=5**0.5)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Predicted reward of every action by every model: (B, K, A)."""
+        b = x.shape[0]
+        h = self.convs(x).reshape(b, self.k, -1)
+        h = torch.relu(torch.einsum("bkf,kfh->bkh", h, self.w1) + self.b1)
+        return torch.einsum("bkh,kha->bka", h, self.w2) + self.b2
+
+    def predict(self, x: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Each model's prediction for the actions taken, (B, K)."""
+        return self(x).gather(2, actions.view(-1, 1, 1).expand(-1, self.k, 1)).squeeze(-1)
+
+    def variance(self, x: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """zeta(s, a): the variance across models of the predicted reward of ``actions``, (B,)."""
+        return self.predict(x, actions).var(dim=1, unbiased=False)
+
+
+def _chunked(net: nn.Module, x: torch.Tensor, size: int = 512) -> torch.Tensor:
+    return torch.cat([net(x[k : k + size]) for k in range(0, len(x), size)]) if len(x) else net(x)
+
+
+def l1_distance(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    return (a - b).abs().sum(-1)
+
+
+def policy_kl(logits_i: torch.Tensor, logits_j: torch.Tensor) -> torch.Tensor:
+    """KL(pi(.|s_i) || pi(.|s_j)) for categorical logits, (B,)."""
+    logp_i = torch.log_softmax(logits_i, -1)
+    logp_j = torch.log_softmax(logits_j, -1)
+    return (logp_i.exp() * (logp_i - logp_j)).sum(-1)
+
+
+def reward_gap(r_i: torch.Tensor, r_j: torch.Tensor, zeta_i: torch.Tensor, zeta_j: torch.Tensor) -> torch.Tensor:
+    """Proposition 3: ``sqrt(max(|r_i - r_j|^2 - zeta_i - zeta_j, 0))``, the variance-corrected
+    estimate of ``|E r_i - E r_j|`` (the argument can go negative: clamped at 0)."""
+    return torch.clamp((r_i - r_j) ** 2 - zeta_i - zeta_j, min=0.0).sqrt()
+
+
+class EME(Bonus):
+    """The EME bonus; see the module docstring for the exact definitions."""
+
+    name = "eme"
+
+    def __init__(self, in_channels: int, height: int, width: int, num_actions: int, num_envs: int,
+                 config: EMEConfig = EMEConfig(), seed: int = 0):
+        super().__init__()
+        self.config = config
+        gen_state = torch.random.get_rng_state()
+        torch.manual_seed(seed)
+        self.metric = nn.Sequential(SimpleCNN(in_channels, height, width, config.hidden), nn.Linear(config.hidden, config.embedding))
+        self.target = copy.deepcopy(self.metric).requires_grad_(False)
+        self.rewards = RewardEnsemble(in_channels, height, width, num_actions, config.ensemble)
+        torch.random.set_rng_state(gen_state)
+        self.optimizer = torch.optim.Adam([*self.metric.parameters(), *self.rewards.parameters()], lr=config.lr)
+        self.register_buffer("zeta_mean", torch.tensor(float("nan")))
+        self.generator = torch.Generator().manual_seed(seed)
+        self.counter = EpisodicCounter(num_envs, config.counts)
+        self._stats: dict[str, float] = {}
+
+    # ----------------------------------------------------------------------------- the bonus
+
+    def distance(self, x_i: torch.Tensor, x_j: torch.Tensor) -> torch.Tensor:
+        """d_E under the current metric network."""
+        return l1_distance(self.metric(x_i), self.metric(x_j))
+
+    def scale_factor(self, x: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(clamp(zeta / mean zeta, 1, M), raw zeta)`` for states ``x`` and actions taken there."""
+        zeta = self.rewards.variance(x, actions)
+        mean = self.zeta_mean if torch.isfinite(self.zeta_mean) else zeta.mean()
+        return torch.clamp(zeta / mean.clamp_min(1e-12), 1.0, self.config.max_scale), zeta
+
+    @torch.no_grad()
+    def compute(self, batch: Transitions) -> torch.Tensor:
+        t, n = batch.shape
+        x, a = batch.flat("x"), batch.flat("actions")
+        d = self._successive_distances(batch)
+        if self.config.scale == "zeta":
+            parts = [self.scale_factor(x[k : k + 512], a[k : k + 512]) for k in range(0, len(x), 512)]  # noqa: E501
+            factor = torch.cat([p[0] for p in parts])
+            self._stats = {"zeta_raw": torch.cat([p[1] for p in parts]).mean().item()}
+        elif self.config.scale == "static":
+            factor = torch.ones_like(d)
+            self._stats = {}
+        else:
+            counts = self.counter.visit(batch.next_poses, batch.episode_start)
+            factor = torch.as_tensor(counts, dtype=torch.float32).reshape(-1).rsqrt()
+            self._stats = {}
+        bonus = d * factor
+        self._stats.update(d_E=d.mean().item(), scale=factor.mean().item(), scale_max=factor.max().item(),
+                           bonus=bonus.mean().item())
+        return bonus.view(t, n)
+
+    def stats(self) -> dict[str, float]:
+        return dict(self._stats)
+
+    def _successive_distances(self, batch: Transitions) -> torch.Tensor:
+        """d_E(s_t, s_{t+1}) for the whole rollout, embedding each observation once:
+        ``s_{t+1}`` is ``x[t + 1]`` except after the last step and at episode ends."""
+        t, n = batch.shape
+        z = _chunked(self.metric, batch.flat("x")).view(t, n, -1)
+        z_next = torch.empty_like(z)
+        z_next[:-1] = z[1:]
+        own = batch.dones.clone()
+        own[-1] = True
+        z_next[own] = _chunked(self.metric, batch.next_x[own])
+        return l1_distance(z, z_next).reshape(-1)
+
+    # ----------------------------------------------------------------------------- learning
+
+    def metric_loss(self, x: torch.Tensor, nx: torch.Tensor, a: torch.Tensor, r: torch.Tensor,
+                    logits: torch.Tensor, perm: torch.Tensor) -> torch.Tensor:
+        """Eq. 9 on the pairs (i, perm[i]) of a minibatch."""
+        cfg = self.config
+        with torch.no_grad():
+            zeta = self.rewards.variance(x, a)
+            target = (reward_gap(r, r[perm], zeta, zeta[perm])
+                      + cfg.gamma * l1_distance(self.target(nx), self.target(nx[perm]))
+                      + cfg.gamma * policy_kl(logits, logits[perm]))
+        z = self.metric(x)
+        return ((l1_distance(z, z[perm]) - target) ** 2).mean()
+
+    def reward_loss(self, x: torch.Tensor, a: torch.Tensor, r: torch.Tensor) -> torch.Tensor:
+        """MSE of each reward model on its own bootstrap resample of the minibatch (as sample counts)."""
+        b, k = x.shape[0], self.config.ensemble
+        draws = torch.randint(0, b, (k, b), generator=self.generator)
+        counts = torch.zeros(k, b).scatter_add_(1, draws, torch.ones(k, b))  # model k's resample
+        err = (self.rewards.predict(x, a) - r.unsqueeze(1)) ** 2  # (b, k)
+        return (err * counts.T).sum() / (b * k)
+
+    def update(self, batch: Transitions, policy: ActorCritic) -> dict[str, float]:
+        cfg = self.config
+        x, nx, a, r = batch.flat("x"), batch.flat("next_x"), batch.flat("actions"), batch.flat("rewards")
+        starts = batch.flat("episode_start")
+        m_losses, r_losses = [], []
+        for _ in range(cfg.updates):
+            idx = torch.randint(0, len(x), (min(cfg.minibatch, len(x)),), generator=self.generator)
+            with torch.no_grad():  # the current policy, no gradient into it
+                logits, _, _ = policy(x[idx], policy.initial_hidden(len(idx)), torch.ones_like(starts[idx]))
+            perm = torch.randperm(len(idx), generator=self.generator)
+            m_loss = self.metric_loss(x[idx], nx[idx], a[idx], r[idx], logits, perm)
+            r_loss = self.reward_loss(x[idx], a[idx], r[idx])
+            self.optimizer.zero_grad(set_to_none=True)
+            (m_loss + r_loss).backward()
+            self.optimizer.step()
+            with torch.no_grad():
+                for p, tp in zip(self.metric.parameters(), self.target.parameters()):
+                    tp.lerp_(p, cfg.target_tau)
+            m_losses.append(m_loss.item())
+            r_losses.append(r_loss.item())
+        with torch.no_grad():
+            sample = torch.randint(0, len(x), (min(512, len(x)),), generator=self.generator)
+            zeta = self.rewards.variance(x[sample], a[sample]).mean()
+            self.zeta_mean = zeta if not torch.isfinite(self.zeta_mean) else torch.lerp(zeta, self.zeta_mean, cfg.zeta_momentum)
+        return {"metric_loss": float(sum(m_losses) / len(m_losses)), "reward_loss": float(sum(r_losses) / len(r_losses)),
+                "zeta_mean": float(self.zeta_mean)}
+
+    def get_extra_state(self) -> dict:
+        return {"optimizer": self.optimizer.state_dict(), "generator": self.generator.get_state(), "counts": self.counter.state()}
+
+    def set_extra_state(self, state: dict) -> None:
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.generator.set_state(state["generator"])
+        self.counter.load_state(state["counts"])

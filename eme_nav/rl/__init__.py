@@ -1,0 +1,1 @@
+"""PPO over the batched exploration environment: encoders, policy, rollout storage, the update, the loop."""

@@ -1,0 +1,79 @@
+"""Actor-critic over the CNN encoder, with an optional GRU (Habitat's PointNav baseline shape)."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+from torch.distributions import Categorical
+
+from eme_nav.rl.encoder import EncoderConfig, SimpleCNN
+
+
+def layer_init(layer: nn.Linear, gain: float) -> nn.Linear:
+    nn.init.orthogonal_(layer.weight, gain)
+    nn.init.zeros_(layer.bias)
+    return layer
+
+
+class ActorCritic(nn.Module):
+    """``encoder -> [GRU] -> (policy logits, value)``.
+
+    The recurrent state is explicit (``hidden`` in, ``hidden`` out) and reset where
+    ``episode_start`` is true, so a rollout can be replayed in the update from its first step.
+    """
+
+    def __init__(self, encoder: EncoderConfig, height: int, width: int, num_actions: int, recurrent: bool = False):
+        super().__init__()
+        self.encoder_config = encoder
+        self.encoder = SimpleCNN(encoder.channels, height, width, encoder.hidden)
+        self.recurrent = recurrent
+        self.gru = nn.GRU(encoder.hidden, encoder.hidden) if recurrent else None
+        self.actor = layer_init(nn.Linear(encoder.hidden, num_actions), 0.01)
+        self.critic = layer_init(nn.Linear(encoder.hidden, 1), 1.0)
+
+    @property
+    def hidden_size(self) -> int:
+        return self.encoder_config.hidden if self.recurrent else 0
+
+    def initial_hidden(self, batch: int) -> torch.Tensor:
+        return torch.zeros(batch, self.hidden_size)
+
+    def features(self, x: torch.Tensor, hidden: torch.Tensor, episode_start: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Features of ``x`` shaped ``(T*N, C, H, W)`` as ``T`` steps of ``N`` envs; ``hidden`` (N, h)."""
+        z = self.encoder(x)
+        if self.gru is None:
+            return z, hidden
+        n = hidden.shape[0]
+        z = z.view(-1, n, z.shape[-1])
+        starts = episode_start.view(-1, n).float()
+        out = []
+        h = hidden
+        for t in range(z.shape[0]):  # reset at episode starts; T is the rollout length
+            h = h * (1.0 - starts[t]).unsqueeze(-1)
+            y, h1 = self.gru(z[t].unsqueeze(0), h.unsqueeze(0))
+            h = h1[0]
+            out.append(y[0])
+        return torch.stack(out).reshape(-1, z.shape[-1]), h
+
+    def forward(self, x, hidden, episode_start):
+        f, hidden = self.features(x, hidden, episode_start)
+        return self.actor(f), self.critic(f).squeeze(-1), hidden
+
+    def act(self, x, hidden, episode_start, generator: torch.Generator | None = None):
+        """Sample actions: ``(action, log_prob, value, logits, new hidden)``."""
+        logits, value, hidden = self(x, hidden, episode_start)
+        probs = torch.softmax(logits, -1)
+        action = torch.multinomial(probs, 1, generator=generator).squeeze(-1)
+        logp = torch.log_softmax(logits, -1).gather(-1, action.unsqueeze(-1)).squeeze(-1)
+        return action, logp, value, logits, hidden
+
+    def evaluate(self, x, hidden, episode_start, action):
+        """``(log_prob of action, entropy, value, logits)`` for the PPO update."""
+        logits, value, _ = self(x, hidden, episode_start)
+        dist = Categorical(logits=logits)
+        return dist.log_prob(action), dist.entropy(), value, logits
+
+
+def count_parameters(module: nn.Module) -> int:
+    return int(sum(np.prod(p.shape) for p in module.parameters()))

@@ -1,0 +1,1 @@
+"""The training loop and evaluation: PPO + a bonus over the batched environment."""

@@ -1,0 +1,294 @@
+"""Reward-free PPO + exploration bonus over the batched environment, CleanRL-style, top to bottom.
+
+Per update: roll out ``num_steps`` x ``num_envs``; compute the bonus of every transition;
+normalise it; add it (and, where an episode was truncated, ``gamma * V(terminal obs)``) to the
+extrinsic reward; GAE; PPO epochs; train the bonus. The bonus is computed *before* returns and
+advantages, so it reaches the gradient (the trap in FIELD_NOTES §1).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from eme_nav.bonus.registry import BONUSES, make_bonus
+from eme_nav.env.core import EnvConfig
+from eme_nav.env.vector import ExploreVectorEnv
+from eme_nav.errors import ConfigError
+from eme_nav.render.camera import CameraConfig
+from eme_nav.rl.encoder import EncoderConfig, obs_to_tensor
+from eme_nav.rl.policy import ActorCritic
+from eme_nav.rl.ppo import PPOBatch, PPOConfig, RewardNormalizer, compute_gae, ppo_update
+from eme_nav.rl.storage import RolloutStorage
+from eme_nav.sim.simulator import SimConfig
+
+CHECKPOINT = "ckpt.pt"
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """A training run.
+
+    Attributes:
+        scenes: training scenes (a split name such as ``train``, a folder, or a scene).
+        bonus: one of ``none``, ``eme``, ``eme-static``, ``eme-ep``.
+        total_steps: environment steps over all envs.
+        num_envs: agents stepped together (one ray cast per scene per step).
+        seed: seeds the networks, the action sampling and the environments.
+        resolution: square image size (64 is a sensible CPU default; 128 works).
+        semantic: feed the category image to the encoder too.
+        recurrent: add a GRU after the CNN.
+        reward: ``none`` (reward-free, the default) or ``coverage`` (new m² per step).
+        bonus_coef: weight of the (normalised) bonus in the reward.
+        normalize_bonus: divide the bonus by the running std of its discounted return.
+        max_scale: EME's M.
+        episode_steps: episode length (Habitat's 500).
+        checkpoint_every: updates between checkpoints (one is always written at the end).
+        ppo: PPO settings (the paper's Habitat table by default).
+    """
+
+    scenes: str = "train"
+    bonus: str = "eme"
+    total_steps: int = 100_000
+    num_envs: int = 8
+    seed: int = 0
+    resolution: int = 64
+    semantic: bool = False
+    recurrent: bool = False
+    reward: str = "none"
+    bonus_coef: float = 1.0
+    normalize_bonus: bool = True
+    max_scale: float = 30.0
+    episode_steps: int = 500
+    checkpoint_every: int = 10
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+
+    def __post_init__(self) -> None:
+        if self.bonus not in BONUSES:
+            raise ConfigError(f"bonus {self.bonus!r} is not one of {', '.join(BONUSES)}")
+        if self.total_steps < self.num_envs * self.ppo.num_steps:
+            raise ConfigError(
+                f"total_steps={self.total_steps} is less than one rollout ({self.num_envs} envs x {self.ppo.num_steps} steps)"
+            )
+        if self.num_envs < 1 or self.checkpoint_every < 1:
+            raise ConfigError("num_envs and checkpoint_every must be >= 1")
+
+    @property
+    def num_updates(self) -> int:
+        return self.total_steps // (self.num_envs * self.ppo.num_steps)
+
+    def env_config(self) -> EnvConfig:
+        camera = CameraConfig(width=self.resolution, height=self.resolution)
+        return EnvConfig(sim=SimConfig(camera=camera), max_steps=self.episode_steps, semantic=self.semantic, reward=self.reward)
+
+    def encoder_config(self) -> EncoderConfig:
+        return EncoderConfig(semantic=self.semantic)
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, data: dict) -> "TrainConfig":
+        data = dict(data)
+        data["ppo"] = PPOConfig(**data.get("ppo", {}))
+        known = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in data.items() if k in known})
+
+
+def build_policy(config: TrainConfig, num_actions: int) -> ActorCritic:
+    torch.manual_seed(config.seed)
+    return ActorCritic(config.encoder_config(), config.resolution, config.resolution, num_actions, config.recurrent)
+
+
+def save_atomic(obj, path: Path) -> None:
+    """``torch.save`` to a temporary file, then rename: a killed run never leaves half a checkpoint."""
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def write_json_atomic(data, path: Path) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2))
+    os.replace(tmp, path)
+
+
+class MetricsLog:
+    """``metrics.csv`` plus TensorBoard; on resume, rows after the checkpoint are dropped."""
+
+    def __init__(self, out: Path, resume_update: int | None):
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.path = out / "metrics.csv"
+        self.rows: list[dict] = []
+        if resume_update is not None and self.path.exists():
+            with self.path.open() as f:
+                self.rows = [r for r in csv.DictReader(f) if int(r["update"]) <= resume_update]
+        self._rewrite()
+        purge = int(self.rows[-1]["global_step"]) + 1 if self.rows else None
+        self.tb = SummaryWriter(str(out / "tb"), purge_step=purge)
+
+    def _rewrite(self) -> None:
+        keys = list(self.rows[0]) if self.rows else []
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        with tmp.open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=keys)
+            if keys:
+                writer.writeheader()
+                writer.writerows(self.rows)
+        os.replace(tmp, self.path)
+
+    def log(self, row: dict) -> None:
+        if self.rows and list(row) != list(self.rows[0]):
+            row = {k: row.get(k, "") for k in self.rows[0]}
+        self.rows.append(row)
+        with self.path.open("a", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(row))
+            if len(self.rows) == 1:
+                writer.writeheader()
+            writer.writerow(row)
+        for key, value in row.items():
+            if key not in ("update", "global_step") and isinstance(value, (int, float)) and math.isfinite(value):
+                self.tb.add_scalar(key, value, int(row["global_step"]))
+
+    def close(self) -> None:
+        self.tb.close()
+
+
+def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True,
+          stop_after_updates: int | None = None) -> Path:
+    """Train and return the final checkpoint path. ``resume`` continues from ``out/ckpt.pt``.
+
+    ``stop_after_updates`` ends the process early (as a kill would, right after a checkpoint):
+    used to test resumption.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt_path = out / CHECKPOINT
+    state = None
+    if resume:
+        if not ckpt_path.exists():
+            raise ConfigError(f"--resume: no checkpoint at {ckpt_path}; start the run without --resume")
+        saved = TrainConfig.from_json(json.loads((out / "config.json").read_text()))
+        if saved != config:
+            raise ConfigError(f"--resume: the config differs from {out / 'config.json'}; resume with the same settings")
+        state = torch.load(ckpt_path, weights_only=False)
+    write_json_atomic(config.to_json(), out / "config.json")
+
+    ppo = config.ppo
+    envs = ExploreVectorEnv(config.num_envs, config.scenes, config.env_config())
+    num_actions = int(envs.single_action_space.n)
+    policy = build_policy(config, num_actions)
+    optimizer = torch.optim.Adam(policy.parameters(), lr=ppo.lr, eps=ppo.eps)
+    enc = config.encoder_config()
+    res = config.resolution
+    bonus = make_bonus(config.bonus, enc.channels, res, res, num_actions, config.num_envs, seed=config.seed + 1,
+                       max_scale=config.max_scale)
+    normalizer = RewardNormalizer(ppo.gamma, config.num_envs)
+    generator = torch.Generator().manual_seed(config.seed)
+    start_update, global_step = 0, 0
+    if state is not None:
+        policy.load_state_dict(state["policy"])
+        optimizer.load_state_dict(state["optimizer"])
+        bonus.load_state_dict(state["bonus"])
+        normalizer.load_state_dict(state["normalizer"])
+        generator.set_state(state["generator"])
+        start_update, global_step = state["update"], state["global_step"]
+    log = MetricsLog(out, start_update if state is not None else None)
+
+    storage = RolloutStorage(ppo.num_steps, config.num_envs, (enc.channels, res, res), num_actions, policy.hidden_size)
+    obs, _ = envs.reset(seed=config.seed + 7919 * start_update)  # fresh episodes after a resume
+    x = obs_to_tensor(obs, enc)
+    pose = torch.as_tensor(obs["pose"])
+    episode_start = torch.ones(config.num_envs, dtype=torch.bool)
+    hidden = policy.initial_hidden(config.num_envs)
+    bar = tqdm(total=config.num_updates * config.num_envs * ppo.num_steps, initial=global_step, unit="step",
+               desc=f"train {config.bonus}", disable=not progress)
+    t0, steps0 = time.perf_counter(), global_step
+    for update in range(start_update, config.num_updates):
+        finished: list[tuple[float, float]] = []
+        storage.hidden0 = hidden.clone()
+        t_roll = time.perf_counter()
+        for t in range(ppo.num_steps):
+            with torch.no_grad():
+                action, logp, value, _, hidden = policy.act(x, hidden, episode_start, generator)
+            next_obs, reward, terminated, truncated, info = envs.step(action.numpy())
+            storage.x[t], storage.poses[t], storage.episode_start[t] = x, pose, episode_start
+            storage.actions[t], storage.logprobs[t], storage.values[t] = action, logp, value
+            storage.rewards[t] = torch.as_tensor(reward, dtype=torch.float32)
+            storage.terminated[t] = torch.as_tensor(terminated)
+            storage.truncated[t] = torch.as_tensor(truncated)
+            x = obs_to_tensor(next_obs, enc)
+            pose = torch.as_tensor(next_obs["pose"])
+            storage.next_x[t], storage.next_poses[t] = x, pose
+            done = np.flatnonzero(terminated | truncated)
+            if done.size:  # the true last observation of each finished episode
+                finals = {k: np.stack([info["final_obs"][i][k] for i in done]) for k in next_obs}
+                storage.next_x[t, done] = obs_to_tensor(finals, enc)
+                storage.next_poses[t, done] = torch.as_tensor(finals["pose"])
+                cut = np.flatnonzero(truncated[done])
+                if cut.size:
+                    idx = done[cut]
+                    with torch.no_grad():
+                        _, v_end, _ = policy(storage.next_x[t, idx], hidden[idx], torch.zeros(len(idx), dtype=torch.bool))
+                    storage.bootstrap[t, idx] = v_end
+                finished += [(float(info["final_info"]["coverage"][i]), float(info["final_info"]["explored_m2"][i])) for i in done]
+            episode_start = torch.as_tensor(terminated | truncated)
+        with torch.no_grad():
+            _, last_value, _ = policy(x, hidden, episode_start)
+        t_bonus = time.perf_counter()
+        transitions = storage.transitions()
+        raw_bonus = bonus.compute(transitions)
+        scaled = normalizer(raw_bonus) if config.normalize_bonus and config.bonus != "none" else raw_bonus
+        rewards = storage.rewards + config.bonus_coef * scaled + ppo.gamma * storage.bootstrap * storage.truncated
+        advantages, returns = compute_gae(rewards, storage.values, storage.dones, last_value, ppo.gamma, ppo.gae_lambda)
+        t_ppo = time.perf_counter()
+        stats = ppo_update(policy, optimizer, PPOBatch(storage.x, storage.actions, storage.logprobs, storage.values,
+                                                        advantages, returns, storage.episode_start, storage.hidden0),
+                           ppo, ppo.clip_at(update / config.num_updates), generator)
+        t_update = time.perf_counter()
+        bonus_metrics = bonus.update(transitions, policy)
+        t_end = time.perf_counter()
+        storage.bootstrap.zero_()
+
+        global_step += config.num_envs * ppo.num_steps
+        bar.update(config.num_envs * ppo.num_steps)
+        sps = (global_step - steps0) / (t_end - t0)
+        row = {
+            "update": update + 1, "global_step": global_step, "sps": round(sps, 1),
+            **{k: round(v, 6) for k, v in stats.items()},
+            "episodes": len(finished),
+            "episode_coverage": round(float(np.mean([c for c, _ in finished])), 4) if finished else float("nan"),
+            "episode_explored_m2": round(float(np.mean([m for _, m in finished])), 3) if finished else float("nan"),
+            "coverage_now": round(float(np.mean(info["coverage"])), 4),
+            "bonus_raw_mean": round(raw_bonus.mean().item(), 6),
+            "bonus_reward_mean": round((config.bonus_coef * scaled).mean().item(), 6),
+            **{f"bonus_{k}": round(v, 6) for k, v in bonus.stats().items()},
+            **{f"bonus_{k}": round(v, 6) for k, v in bonus_metrics.items()},
+            "time_rollout_s": round(t_bonus - t_roll, 3), "time_bonus_compute_s": round(t_ppo - t_bonus, 3),
+            "time_ppo_s": round(t_update - t_ppo, 3), "time_bonus_update_s": round(t_end - t_update, 3),
+        }
+        log.log(row)
+        bar.set_postfix(sps=f"{sps:.0f}", cov=f"{row['coverage_now']:.2f}")
+        last = update + 1 == config.num_updates
+        if (update + 1) % config.checkpoint_every == 0 or last or (stop_after_updates and update + 1 - start_update >= stop_after_updates):
+            save_atomic({
+                "policy": policy.state_dict(), "optimizer": optimizer.state_dict(), "bonus": bonus.state_dict(),
+                "normalizer": normalizer.state_dict(), "generator": generator.get_state(),
+                "update": update + 1, "global_step": global_step, "config": config.to_json(),
+                "num_actions": num_actions,
+            }, ckpt_path)
+        if stop_after_updates and update + 1 - start_update >= stop_after_updates:
+            break
+    bar.close()
+    log.close()
+    return ckpt_path
