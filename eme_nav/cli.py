@@ -157,9 +157,12 @@ def cmd_demo(args) -> int:
 def cmd_train(args) -> int:
     from eme_nav.training.train import TrainConfig, train
 
+    from eme_nav.rl.ppo import PPOConfig
+
     config = TrainConfig(scenes=args.scenes, bonus=args.bonus, total_steps=args.steps, num_envs=args.envs, seed=args.seed,
                          resolution=args.resolution, semantic=args.semantic, recurrent=args.recurrent, reward=args.reward,
-                         checkpoint_every=args.checkpoint_every, max_scale=args.max_scale, bonus_coef=args.bonus_coef)
+                         checkpoint_every=args.checkpoint_every, max_scale=args.max_scale, bonus_coef=args.bonus_coef,
+                         episode_steps=args.episode_steps, ppo=PPOConfig(num_steps=args.rollout_steps))
     ckpt = train(config, args.out, resume=args.resume, progress=not args.quiet)
     print(f"wrote {ckpt}, {Path(args.out) / 'metrics.csv'}, {Path(args.out) / 'config.json'}, TensorBoard logs in {Path(args.out) / 'tb'}")
     return 0
@@ -272,6 +275,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--bonus-coef", type=float, default=1.0)
     tr.add_argument("--max-scale", type=float, default=30.0, help="EME's M")
     tr.add_argument("--checkpoint-every", type=int, default=10, help="updates between checkpoints")
+    tr.add_argument("--episode-steps", type=int, default=500, help="episode length")
+    tr.add_argument("--rollout-steps", type=int, default=128, help="PPO rollout length per env")
     tr.add_argument("--resume", action="store_true", help="continue from OUT/ckpt.pt with the same settings")
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
     tr.add_argument("--out", required=True)

@@ -197,10 +197,23 @@ def _trimesh_load(path: Path):
 
 @dataclass
 class _Part:
-    name: str
+    name: str  # the glTF node (object) the part belongs to: one instance per name
     vertices: np.ndarray
     faces: np.ndarray
     visual: object
+
+
+def _object_node(graph, node: str) -> str:
+    """The glTF node a geometry node stands for.
+
+    trimesh splits a node whose mesh has several primitives into child nodes named
+    ``{node}_{6 random characters}`` under the real node: those are one object, and their
+    random names must not leak into instance names.
+    """
+    parent = graph.transforms.parents.get(node)
+    if parent and parent != graph.base_frame and re.fullmatch(re.escape(parent) + r"_[0-9A-Za-z]{6}", node):
+        return str(parent)
+    return str(node)
 
 
 def _flatten(loaded, path: Path) -> list[_Part]:
@@ -215,7 +228,10 @@ def _flatten(loaded, path: Path) -> list[_Part]:
             if not isinstance(geom, trimesh.Trimesh) or len(geom.faces) == 0:
                 continue
             v = trimesh.transform_points(np.asarray(geom.vertices, np.float64), transform)
-            parts.append(_Part(str(node), v, np.asarray(geom.faces), geom.visual))
+            f = np.asarray(geom.faces)
+            if np.linalg.det(np.asarray(transform, np.float64)[:3, :3]) < 0:
+                f = f[:, ::-1]  # a mirroring node transform reverses the winding (glTF 2.0 §3.7.4)
+            parts.append(_Part(_object_node(loaded.graph, node), v, f, geom.visual))
     if not parts:
         raise SceneError(f"{path} contains no triangles (point clouds and lines are not scenes): export the surfaces as triangles")
     return parts
@@ -226,7 +242,9 @@ def _merge(parts: list[_Part], path: Path, notes: list[str]):
     materials: list[Material] = []
     texture_index: dict[int, int] = {}
     offset = 0
-    for node_id, part in enumerate(parts):
+    node_ids: dict[str, int] = {}
+    for part in parts:
+        node_id = node_ids.setdefault(part.name, len(node_ids))
         f = part.faces.astype(np.int64)
         uv, color, material = _part_colours(part, path, materials, texture_index, notes)
         verts.append(part.vertices)
@@ -244,7 +262,7 @@ def _merge(parts: list[_Part], path: Path, notes: list[str]):
         np.concatenate(mats),
         materials,
         np.concatenate(nodes),
-        [p.name for p in parts],
+        list(node_ids),
     )
 
 

@@ -144,6 +144,10 @@ class Simulator:
 
         Rows of agents not asked for are left uninitialised.
         """
+        groups = self._groups(agents)
+        if len(groups) == 1 and agents is None:  # the common case: one scene, no copy
+            (world, idx), = groups.items()
+            return self._render(world, idx, rgb, semantic)
         h, w = self.config.camera.height, self.config.camera.width
         n = self.num_agents
         out = Views(
@@ -152,20 +156,22 @@ class Simulator:
             instance=np.empty((n, h, w), np.int32) if semantic else None,
             category=np.empty((n, h, w), np.int32) if semantic else None,
         )
-        for world, idx in self._groups(agents).items():
-            wd = self.worlds[world]
-            pos = np.stack([self.agents[i].state.position for i in idx])
-            yaw = np.array([self.agents[i].state.yaw_deg for i in idx])
-            views = wd.renderer.render(pos, yaw, rgb=rgb, semantic=semantic)
-            if rgb:
-                out.rgb[idx] = views.rgb
-            out.depth[idx] = views.depth
-            if semantic:
-                out.instance[idx] = views.instance
-                out.category[idx] = views.category
-            for k, i in enumerate(idx):
-                self.agents[i].coverage.update(pos[k : k + 1], yaw[k : k + 1], views.depth[k : k + 1])
+        for world, idx in groups.items():
+            views = self._render(world, idx, rgb, semantic)
+            for name in ("rgb", "depth", "instance", "category"):
+                part = getattr(views, name)
+                if part is not None:
+                    getattr(out, name)[idx] = part
         return out
+
+    def _render(self, world: int, idx: np.ndarray, rgb: bool, semantic: bool) -> Views:
+        """One ray cast for the agents ``idx`` of ``world``; their coverage is updated from it."""
+        pos = np.stack([self.agents[i].state.position for i in idx])
+        yaw = np.array([self.agents[i].state.yaw_deg for i in idx])
+        views = self.worlds[world].renderer.render(pos, yaw, rgb=rgb, semantic=semantic)
+        for k, i in enumerate(idx):
+            self.agents[i].coverage.update(pos[k : k + 1], yaw[k : k + 1], views.depth[k : k + 1])
+        return views
 
     def _groups(self, agents: np.ndarray | None = None) -> dict[int, np.ndarray]:
         """Agent indices per world, so each world renders its agents in one call."""

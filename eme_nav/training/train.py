@@ -164,13 +164,70 @@ class MetricsLog:
         self.tb.close()
 
 
-def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True,
-          stop_after_updates: int | None = None) -> Path:
-    """Train and return the final checkpoint path. ``resume`` continues from ``out/ckpt.pt``.
+def advantages_and_returns(storage: RolloutStorage, bonus: torch.Tensor, last_value: torch.Tensor,
+                           ppo: PPOConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """GAE on ``extrinsic + bonus`` rewards, bootstrapping truncated episodes from ``V(terminal obs)``.
 
-    ``stop_after_updates`` ends the process early (as a kill would, right after a checkpoint):
-    used to test resumption.
+    The bonus enters here, before the advantages, so it reaches the policy gradient.
     """
+    rewards = storage.rewards + bonus + ppo.gamma * storage.bootstrap * storage.truncated
+    return compute_gae(rewards, storage.values, storage.dones, last_value, ppo.gamma, ppo.gae_lambda)
+
+
+class Rollout:
+    """The live side of training: the envs' current observations, episode starts and GRU state."""
+
+    def __init__(self, envs: ExploreVectorEnv, encoder: EncoderConfig, seed: int, hidden: torch.Tensor):
+        self.envs, self.encoder = envs, encoder
+        obs, _ = envs.reset(seed=seed)
+        self.x = obs_to_tensor(obs, encoder)
+        self.pose = torch.as_tensor(obs["pose"])
+        self.episode_start = torch.ones(envs.num_envs, dtype=torch.bool)
+        self.hidden = hidden
+
+    def collect(self, policy: ActorCritic, storage: RolloutStorage, generator: torch.Generator):
+        """Fill ``storage`` with one rollout; returns (finished episodes' (coverage, m²), last info, V(last obs)).
+
+        ``storage.next_x[t]`` is the true next observation: at an episode end, the vector env's
+        ``final_obs``; truncated episodes also get ``storage.bootstrap[t] = V(final obs)``.
+        """
+        enc = self.encoder
+        storage.hidden0 = self.hidden.clone()
+        storage.bootstrap.zero_()
+        finished: list[tuple[float, float]] = []
+        info: dict = {}
+        for t in range(storage.num_steps):
+            with torch.no_grad():
+                action, logp, value, _, self.hidden = policy.act(self.x, self.hidden, self.episode_start, generator)
+            next_obs, reward, terminated, truncated, info = self.envs.step(action.numpy())
+            storage.x[t], storage.poses[t], storage.episode_start[t] = self.x, self.pose, self.episode_start
+            storage.actions[t], storage.logprobs[t], storage.values[t] = action, logp, value
+            storage.rewards[t] = torch.as_tensor(reward, dtype=torch.float32)
+            storage.terminated[t] = torch.as_tensor(terminated)
+            storage.truncated[t] = torch.as_tensor(truncated)
+            self.x = obs_to_tensor(next_obs, enc)
+            self.pose = torch.as_tensor(next_obs["pose"])
+            storage.next_x[t], storage.next_poses[t] = self.x, self.pose
+            done = np.flatnonzero(terminated | truncated)
+            if done.size:  # the true last observation of each finished episode
+                finals = {k: np.stack([info["final_obs"][i][k] for i in done]) for k in next_obs}
+                storage.next_x[t, done] = obs_to_tensor(finals, enc)
+                storage.next_poses[t, done] = torch.as_tensor(finals["pose"])
+                cut = done[truncated[done]]
+                if cut.size:
+                    with torch.no_grad():
+                        _, v_end, _ = policy(storage.next_x[t, cut], self.hidden[cut], torch.zeros(len(cut), dtype=torch.bool))
+                    storage.bootstrap[t, cut] = v_end
+                final = info["final_info"]
+                finished += [(float(final["coverage"][i]), float(final["explored_m2"][i])) for i in done]
+            self.episode_start = torch.as_tensor(terminated | truncated)
+        with torch.no_grad():
+            _, last_value, _ = policy(self.x, self.hidden, self.episode_start)
+        return finished, info, last_value
+
+
+def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True) -> Path:
+    """Train and return the final checkpoint path. ``resume`` continues from ``out/ckpt.pt``."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     ckpt_path = out / CHECKPOINT
@@ -206,51 +263,18 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
     log = MetricsLog(out, start_update if state is not None else None)
 
     storage = RolloutStorage(ppo.num_steps, config.num_envs, (enc.channels, res, res), num_actions, policy.hidden_size)
-    obs, _ = envs.reset(seed=config.seed + 7919 * start_update)  # fresh episodes after a resume
-    x = obs_to_tensor(obs, enc)
-    pose = torch.as_tensor(obs["pose"])
-    episode_start = torch.ones(config.num_envs, dtype=torch.bool)
-    hidden = policy.initial_hidden(config.num_envs)
+    rollout = Rollout(envs, enc, seed=config.seed + 7919 * start_update, hidden=policy.initial_hidden(config.num_envs))
     bar = tqdm(total=config.num_updates * config.num_envs * ppo.num_steps, initial=global_step, unit="step",
                desc=f"train {config.bonus}", disable=not progress)
     t0, steps0 = time.perf_counter(), global_step
     for update in range(start_update, config.num_updates):
-        finished: list[tuple[float, float]] = []
-        storage.hidden0 = hidden.clone()
         t_roll = time.perf_counter()
-        for t in range(ppo.num_steps):
-            with torch.no_grad():
-                action, logp, value, _, hidden = policy.act(x, hidden, episode_start, generator)
-            next_obs, reward, terminated, truncated, info = envs.step(action.numpy())
-            storage.x[t], storage.poses[t], storage.episode_start[t] = x, pose, episode_start
-            storage.actions[t], storage.logprobs[t], storage.values[t] = action, logp, value
-            storage.rewards[t] = torch.as_tensor(reward, dtype=torch.float32)
-            storage.terminated[t] = torch.as_tensor(terminated)
-            storage.truncated[t] = torch.as_tensor(truncated)
-            x = obs_to_tensor(next_obs, enc)
-            pose = torch.as_tensor(next_obs["pose"])
-            storage.next_x[t], storage.next_poses[t] = x, pose
-            done = np.flatnonzero(terminated | truncated)
-            if done.size:  # the true last observation of each finished episode
-                finals = {k: np.stack([info["final_obs"][i][k] for i in done]) for k in next_obs}
-                storage.next_x[t, done] = obs_to_tensor(finals, enc)
-                storage.next_poses[t, done] = torch.as_tensor(finals["pose"])
-                cut = np.flatnonzero(truncated[done])
-                if cut.size:
-                    idx = done[cut]
-                    with torch.no_grad():
-                        _, v_end, _ = policy(storage.next_x[t, idx], hidden[idx], torch.zeros(len(idx), dtype=torch.bool))
-                    storage.bootstrap[t, idx] = v_end
-                finished += [(float(info["final_info"]["coverage"][i]), float(info["final_info"]["explored_m2"][i])) for i in done]
-            episode_start = torch.as_tensor(terminated | truncated)
-        with torch.no_grad():
-            _, last_value, _ = policy(x, hidden, episode_start)
+        finished, info, last_value = rollout.collect(policy, storage, generator)
         t_bonus = time.perf_counter()
         transitions = storage.transitions()
         raw_bonus = bonus.compute(transitions)
         scaled = normalizer(raw_bonus) if config.normalize_bonus and config.bonus != "none" else raw_bonus
-        rewards = storage.rewards + config.bonus_coef * scaled + ppo.gamma * storage.bootstrap * storage.truncated
-        advantages, returns = compute_gae(rewards, storage.values, storage.dones, last_value, ppo.gamma, ppo.gae_lambda)
+        advantages, returns = advantages_and_returns(storage, config.bonus_coef * scaled, last_value, ppo)
         t_ppo = time.perf_counter()
         stats = ppo_update(policy, optimizer, PPOBatch(storage.x, storage.actions, storage.logprobs, storage.values,
                                                         advantages, returns, storage.episode_start, storage.hidden0),
@@ -258,7 +282,6 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
         t_update = time.perf_counter()
         bonus_metrics = bonus.update(transitions, policy)
         t_end = time.perf_counter()
-        storage.bootstrap.zero_()
 
         global_step += config.num_envs * ppo.num_steps
         bar.update(config.num_envs * ppo.num_steps)
@@ -279,16 +302,13 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
         }
         log.log(row)
         bar.set_postfix(sps=f"{sps:.0f}", cov=f"{row['coverage_now']:.2f}")
-        last = update + 1 == config.num_updates
-        if (update + 1) % config.checkpoint_every == 0 or last or (stop_after_updates and update + 1 - start_update >= stop_after_updates):
+        if (update + 1) % config.checkpoint_every == 0 or update + 1 == config.num_updates:
             save_atomic({
                 "policy": policy.state_dict(), "optimizer": optimizer.state_dict(), "bonus": bonus.state_dict(),
                 "normalizer": normalizer.state_dict(), "generator": generator.get_state(),
                 "update": update + 1, "global_step": global_step, "config": config.to_json(),
                 "num_actions": num_actions,
             }, ckpt_path)
-        if stop_after_updates and update + 1 - start_update >= stop_after_updates:
-            break
     bar.close()
     log.close()
     return ckpt_path

@@ -1,0 +1,301 @@
+"""Bad input: every case raises the typed error naming the file or value, and the CLI prints one line."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from conftest import box_room, caster_for, quad, write_glb
+from eme_nav.cli import main
+from eme_nav.errors import ActionError, ConfigError, EmeNavError, NavigationError, SceneError
+from eme_nav.render.camera import CameraConfig
+from eme_nav.scene.load import LoadConfig, load_scene
+from eme_nav.scene.navmap import build_navmap
+
+
+def cli_fails(capsys, argv, *fragments):
+    """The CLI returns non-zero and prints exactly one line 'eme-nav: error: ...' with the fragments."""
+    code = main(argv)
+    out, err = capsys.readouterr()
+    assert code != 0
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1, err
+    assert lines[0].startswith("eme-nav: error: "), err
+    assert "Traceback" not in err and "Traceback" not in out
+    for f in fragments:
+        assert f in lines[0], (f, lines[0])
+    return lines[0]
+
+
+def load_fails(path, *fragments, config=LoadConfig()):
+    with pytest.raises(SceneError) as info:
+        load_scene(path, config)
+    msg = str(info.value)
+    for f in fragments:
+        assert f in msg, (f, msg)
+    return msg
+
+
+# ----------------------------------------------------------------------------- files
+
+
+def test_missing_path(tmp_path, capsys):
+    path = tmp_path / "nowhere" / "scene.glb"
+    load_fails(path, str(path), "not found", ".glb")
+    cli_fails(capsys, ["scene", "info", str(path)], str(path), "not found")
+
+
+def test_directory_without_mesh(tmp_path, capsys):
+    folder = tmp_path / "house_17"
+    folder.mkdir()
+    (folder / "readme.txt").write_text("no mesh here")
+    load_fails(folder, str(folder), "house_17.glb")
+    cli_fails(capsys, ["render", str(folder), "--out", str(tmp_path / "out")], str(folder))
+
+
+def test_directory_with_several_meshes(tmp_path):
+    for name in ("a.glb", "b.obj"):
+        box_room().export(tmp_path / name)
+    load_fails(tmp_path, "a.glb", "b.obj", "pass the file")
+
+
+@pytest.mark.parametrize("ext", ["glb", "obj", "ply", "gltf"])
+def test_empty_file(tmp_path, capsys, ext):
+    path = tmp_path / f"empty.{ext}"
+    path.write_bytes(b"")
+    load_fails(path, path.name, "empty")
+    cli_fails(capsys, ["scene", "info", str(path)], path.name, "empty")
+
+
+def test_truncated_real_glb(tmp_path, capsys, aws_collision):
+    data = aws_collision.read_bytes()
+    path = tmp_path / "half.glb"
+    path.write_bytes(data[: len(data) // 2])
+    load_fails(path, path.name, "truncated", "again")
+    cli_fails(capsys, ["scene", "info", str(path)], path.name, "truncated")
+
+
+def test_truncated_glb_with_patched_header(tmp_path, aws_collision):
+    data = bytearray(aws_collision.read_bytes()[: len(aws_collision.read_bytes()) // 2])
+    data[8:12] = len(data).to_bytes(4, "little")  # the header no longer betrays the cut
+    path = tmp_path / "patched.glb"
+    path.write_bytes(bytes(data))
+    load_fails(path, path.name)
+
+
+def test_truncated_binary_ply(tmp_path, capsys):
+    whole = tmp_path / "whole.ply"
+    box_room().export(whole)
+    data = whole.read_bytes()
+    path = tmp_path / "cut.ply"
+    path.write_bytes(data[: len(data) - 60])
+    load_fails(path, path.name)
+    cli_fails(capsys, ["scene", "info", str(path)], path.name)
+
+
+@pytest.mark.parametrize("ext", ["glb", "ply", "obj", "gltf"])
+def test_random_bytes(tmp_path, capsys, ext):
+    path = tmp_path / f"noise.{ext}"
+    path.write_bytes(np.random.default_rng(7).integers(0, 256, 4096).astype(np.uint8).tobytes())
+    load_fails(path, path.name)
+    cli_fails(capsys, ["scene", "info", str(path)], path.name)
+
+
+@pytest.mark.parametrize("ext", ["fbx", "dae", "stl"])
+def test_unsupported_extension(tmp_path, capsys, ext):
+    path = tmp_path / f"scene.{ext}"
+    path.write_bytes(b"whatever")
+    msg = load_fails(path, path.name, f".{ext}", "convert")
+    assert ".glb" in msg
+    cli_fails(capsys, ["scene", "info", str(path)], path.name, "convert")
+
+
+def _meshopt_glb(path, required=True):
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32)
+    doc = {
+        "asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0}],
+        "extensionsUsed": ["EXT_meshopt_compression"],
+        "meshes": [{"primitives": [{"attributes": {"POSITION": 0}}]}],
+        "buffers": [{"byteLength": 36}],
+        "bufferViews": [{"buffer": 0, "byteLength": 36, "extensions": {"EXT_meshopt_compression": {
+            "buffer": 0, "byteLength": 36, "byteStride": 12, "count": 3, "mode": "ATTRIBUTES"}}}],
+        "accessors": [{"bufferView": 0, "componentType": 5126, "count": 3, "type": "VEC3", "min": [0, 0, 0], "max": [1, 1, 0]}],
+    }
+    if required:
+        doc["extensionsRequired"] = ["EXT_meshopt_compression"]
+    return write_glb(doc, v.tobytes(), path)
+
+
+def test_meshopt_compressed_glb(tmp_path, capsys):
+    path = _meshopt_glb(tmp_path / "packed.glb")
+    msg = load_fails(path, path.name, "EXT_meshopt_compression")
+    assert "gltfpack" in msg or "gltf-transform" in msg  # says how to fix it
+    cli_fails(capsys, ["scene", "info", str(path)], "EXT_meshopt_compression")
+
+
+def test_glb_without_meshes(tmp_path):
+    path = write_glb({"asset": {"version": "2.0"}, "scenes": [{"nodes": []}]}, b"", tmp_path / "nothing.glb")
+    load_fails(path, path.name, "no meshes")
+
+
+@pytest.mark.parametrize("fmt", ["obj", "ply"])
+@pytest.mark.parametrize("bad", ["nan", "inf"])
+def test_non_finite_vertices(tmp_path, capsys, fmt, bad):
+    path = tmp_path / f"broken.{fmt}"
+    if fmt == "obj":
+        path.write_text(f"v 0 0 0\nv 1 0 {bad}\nv 0 1 0\nv 1 1 0\nf 1 2 3\nf 2 4 3\n")
+    else:
+        path.write_text("ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\n"
+                        "element face 2\nproperty list uchar int vertex_indices\nend_header\n"
+                        f"0 0 0\n1 0 {bad}\n0 1 0\n1 1 0\n3 0 1 2\n3 1 3 2\n")
+    load_fails(path, path.name, "NaN", "1 vertices")
+    cli_fails(capsys, ["scene", "info", str(path)], path.name, "NaN")
+
+
+def test_out_of_range_face_index(tmp_path):
+    path = tmp_path / "badidx.obj"
+    path.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n")
+    load_fails(path, path.name)
+
+
+def test_points_only(tmp_path, capsys):
+    path = tmp_path / "cloud.ply"
+    trimesh.PointCloud(np.random.default_rng(0).random((50, 3))).export(path)
+    load_fails(path, path.name, "no triangles")
+    cli_fails(capsys, ["scene", "info", str(path)], path.name)
+
+
+def test_absurd_scale(tmp_path, capsys):
+    room = box_room()
+    room.apply_scale(1e6)
+    path = tmp_path / "huge.ply"
+    room.export(path)
+    load_fails(path, path.name, "--scale")
+    cli_fails(capsys, ["scene", "info", str(path)], "--scale")
+
+
+def test_malformed_house_file(tmp_path):
+    box_room().export(tmp_path / "h.glb")
+    box_room().export(tmp_path / "h_semantic.ply")
+    (tmp_path / "h.house").write_text("not a house file\n")
+    load_fails(tmp_path, "h.house", "ASCII")
+
+
+# ----------------------------------------------------------------------------- navigation
+
+
+def _wall(tmp_path):
+    path = tmp_path / "wall.ply"
+    quad([(0, 0, 0), (0, 4, 0), (0, 4, 3), (0, 0, 3)]).export(path)
+    return path
+
+
+def test_no_floor_single_wall(tmp_path, capsys):
+    path = _wall(tmp_path)
+    scene = load_scene(path)
+    with pytest.raises(NavigationError) as info:
+        build_navmap(scene.vertices, scene.faces, caster_for(scene), name=str(path))
+    assert str(path) in str(info.value) and "--up" in str(info.value)
+    cli_fails(capsys, ["scene", "info", str(path)], path.name, "--up")
+    cli_fails(capsys, ["topdown", str(path), "--out", str(tmp_path / "m.png")], path.name)
+    assert not (tmp_path / "m.png").exists()
+
+
+def test_no_floor_wrong_up_axis(tmp_path, capsys):
+    path = tmp_path / "floor.ply"
+    quad([(0, 0, 0), (6, 0, 0), (6, 4, 0), (0, 4, 0)]).export(path)  # a Z-up floor, read as Y-up: a wall
+    scene = load_scene(path, LoadConfig(up_axis="y"))
+    with pytest.raises(NavigationError, match="up axis"):
+        build_navmap(scene.vertices, scene.faces, caster_for(scene), name=str(path))
+    cli_fails(capsys, ["scene", "info", str(path), "--up", "y"], path.name, "up axis")
+
+
+def test_empty_navmap_input():
+    caster = caster_for(trimesh.creation.box())
+    with pytest.raises(NavigationError, match="no triangles"):
+        build_navmap(np.zeros((0, 3)), np.zeros((0, 3), np.int64), caster, name="nothing.glb")
+
+
+@pytest.fixture(scope="module")
+def env(aws_collision):
+    from eme_nav.env.core import EnvConfig
+    from eme_nav.env.explore import ExploreEnv
+
+    e = ExploreEnv(str(aws_collision), EnvConfig())
+    e.reset(seed=0)
+    return e
+
+
+def test_start_off_the_map(env):
+    with pytest.raises(NavigationError) as info:
+        env.reset(options={"position": [100.0, 100.0, 0.0]})
+    msg = str(info.value)
+    assert "100" in msg and "off the navigable map" in msg and "topdown" in msg
+
+
+def test_start_not_finite(env):
+    with pytest.raises(NavigationError, match="finite"):
+        env.reset(options={"position": [float("nan"), 0.0, 0.0]})
+
+
+def test_rendering_off_map_is_allowed(tmp_path, capsys, aws_collision):
+    code = main(["render", str(aws_collision), "--position", "100,100,0", "--width", "8", "--height", "8",
+                 "--out", str(tmp_path / "r")])
+    assert code == 0, capsys.readouterr().err
+    assert (tmp_path / "r" / "pose.json").is_file()
+
+
+@pytest.mark.parametrize("action", [7, -1, 3, 1.5])
+def test_unknown_action(env, action):
+    env.reset(seed=1)
+    with pytest.raises(ActionError) as info:
+        env.step(action)
+    msg = str(info.value)
+    assert repr(action) in msg or str(action) in msg
+    assert "move_forward" in msg
+
+
+def test_valid_actions_still_work(env):
+    env.reset(seed=2)
+    for a in (0, 1, 2):
+        obs, *_ = env.step(a)
+    assert obs["rgb"].dtype == np.uint8
+
+
+# ----------------------------------------------------------------------------- configs
+
+
+@pytest.mark.parametrize("kwargs,fragment", [
+    ({"width": 0}, "width"), ({"height": -3}, "height"), ({"width": 1.5}, "width"),
+    ({"hfov": 0.0}, "hfov"), ({"hfov": 180.0}, "hfov"), ({"max_depth": 0.0}, "max_depth"),
+    ({"sensor_height": -1.0}, "sensor_height"),
+])
+def test_bad_camera_config(kwargs, fragment):
+    with pytest.raises(ConfigError) as info:
+        CameraConfig(**kwargs)
+    assert fragment in str(info.value) and repr(next(iter(kwargs.values()))) in str(info.value)
+
+
+@pytest.mark.parametrize("kwargs,fragment", [
+    ({"up_axis": "x"}, "'x'"), ({"up_axis": "Z-up"}, "'Z-up'"), ({"unit_scale": -1}, "-1"),
+    ({"unit_scale": 0}, "0"), ({"unit_scale": "metres"}, "metres"), ({"unit_scale": float("nan")}, "nan"),
+])
+def test_bad_load_config(kwargs, fragment):
+    with pytest.raises(ConfigError) as info:
+        LoadConfig(**kwargs)
+    assert fragment in str(info.value)
+
+
+def test_errors_are_typed():
+    assert issubclass(ConfigError, ValueError) and issubclass(ActionError, ValueError)
+    for cls in (SceneError, NavigationError, ConfigError, ActionError):
+        assert issubclass(cls, EmeNavError)
+
+
+@pytest.mark.parametrize("argv,fragment", [
+    (["--scale", "-1"], "unit_scale"), (["--scale", "abc"], "--scale"), (["--position", "1,2"], "--position"),
+    (["--position", "a,b,c"], "--position"), (["--width", "0"], "width"),
+])
+def test_bad_cli_values(tmp_path, capsys, aws_collision, argv, fragment):
+    cli_fails(capsys, ["render", str(aws_collision), "--out", str(tmp_path / "o"), *argv], fragment)

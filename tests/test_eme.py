@@ -1,0 +1,176 @@
+"""EME's pieces against the paper's definitions (Eq. 9-10, Proposition 3), on real renders where it matters."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from eme_nav.bonus.counts import CountConfig, EpisodicCounter, pose_keys
+from eme_nav.bonus.eme import EME, EMEConfig, policy_kl, reward_gap
+from eme_nav.errors import ConfigError
+from eme_nav.render.camera import CameraConfig
+from eme_nav.rl.encoder import EncoderConfig, obs_to_tensor
+from eme_nav.rl.policy import ActorCritic
+from eme_nav.rl.storage import RolloutStorage
+from eme_nav.sim.simulator import SimConfig, World
+
+RES = 64
+
+
+def views(scene: str, n: int, seed: int) -> torch.Tensor:
+    world = World.load(scene, SimConfig(camera=CameraConfig(RES, RES)))
+    rng = np.random.default_rng(seed)
+    pos = np.stack([world.navmap.sample_navigable_point(rng) for _ in range(n)])
+    v = world.renderer.render(pos, rng.uniform(0, 360, n), semantic=False)
+    return obs_to_tensor({"rgb": v.rgb, "depth": v.depth[..., None]}, EncoderConfig())
+
+
+@pytest.fixture(scope="module")
+def seen() -> torch.Tensor:
+    return views("scenes/train/train_000", 192, 0)
+
+
+@pytest.fixture(scope="module")
+def unseen() -> torch.Tensor:
+    return views("scenes/test/test_003", 192, 1)
+
+
+def eme(**kw) -> EME:
+    return EME(4, RES, RES, 3, 2, EMEConfig(**kw), seed=0)
+
+
+def test_distance_is_zero_on_identical_states_and_symmetric_after_training(seen):
+    bonus = eme()
+    policy = ActorCritic(EncoderConfig(hidden=32), RES, RES, 3)
+    x, nx = seen[:96], seen[96:]
+    a, r = torch.zeros(96, dtype=torch.long), torch.zeros(96)
+    for _ in range(5):
+        loss = bonus.metric_loss(x, nx, a, r, policy(x, policy.initial_hidden(96), torch.ones(96))[0].detach(), torch.randperm(96))
+        bonus.optimizer.zero_grad()
+        loss.backward()
+        bonus.optimizer.step()
+    with torch.no_grad():
+        assert bonus.distance(x, x).abs().max() < 1e-5
+        assert torch.allclose(bonus.distance(x, nx), bonus.distance(nx, x))
+        assert (bonus.distance(x, nx) > 0).all()
+
+
+def test_kl_term_is_zero_for_identical_policies_and_positive_otherwise():
+    logits = torch.randn(10, 3)
+    assert policy_kl(logits, logits).abs().max() < 1e-6
+    assert policy_kl(logits, logits + torch.tensor([2.0, 0.0, -1.0])).min() > 0
+
+
+def test_variance_correction_recovers_the_gap_of_expected_rewards():
+    """Proposition 3: E[(r_i - r_j)^2] - var(r_i) - var(r_j) = (E r_i - E r_j)^2 for independent r_i, r_j."""
+    rng = np.random.default_rng(0)
+    for mu_i, sd_i, mu_j, sd_j in [(1.0, 0.5, 0.2, 0.3), (0.0, 1.0, 0.0, 2.0), (3.0, 0.1, -1.0, 1.5)]:
+        ri, rj = rng.normal(mu_i, sd_i, 200_000), rng.normal(mu_j, sd_j, 200_000)
+        sq = torch.tensor(np.mean((ri - rj) ** 2))
+        gap = reward_gap(sq.sqrt(), torch.tensor(0.0), torch.tensor(sd_i**2), torch.tensor(sd_j**2))
+        assert gap.item() == pytest.approx(abs(mu_i - mu_j), abs=0.03)
+        naive = np.sqrt(sq.item())  # without the correction the gap is overestimated
+        assert naive > abs(mu_i - mu_j) + 0.1
+
+
+def test_eq9_loss_decreases_on_a_fixed_batch(seen):
+    bonus = eme(lr=3e-4)
+    x, nx = seen[:64], seen[64:128]
+    a, r = torch.randint(0, 3, (64,), generator=torch.Generator().manual_seed(0)), torch.zeros(64)
+    logits = torch.randn(64, 3, generator=torch.Generator().manual_seed(1))
+    perm = torch.randperm(64, generator=torch.Generator().manual_seed(2))
+    losses = []
+    for _ in range(40):
+        loss = bonus.metric_loss(x, nx, a, r, logits, perm)
+        bonus.optimizer.zero_grad()
+        loss.backward()
+        bonus.optimizer.step()
+        losses.append(loss.item())
+    assert np.mean(losses[-5:]) < 0.5 * np.mean(losses[:5])
+
+
+def test_scale_factor_is_above_one_on_unseen_states_and_near_one_on_well_visited(seen, unseen):
+    bonus = eme()
+    a, r = torch.zeros(len(seen), dtype=torch.long), torch.zeros(len(seen))
+    g = torch.Generator().manual_seed(0)
+    for _ in range(150):  # the reward models regress the (reward-free) 0 on the visited states
+        idx = torch.randint(0, len(seen), (64,), generator=g)
+        loss = bonus.reward_loss(seen[idx], a[idx], r[idx])
+        bonus.optimizer.zero_grad()
+        loss.backward()
+        bonus.optimizer.step()
+    with torch.no_grad():
+        bonus.zeta_mean = bonus.rewards.variance(seen, a).mean()  # the running mean after training on them
+        f_seen, _ = bonus.scale_factor(seen, a)
+        f_unseen, _ = bonus.scale_factor(unseen, a)
+    assert f_seen.median() == pytest.approx(1.0) and f_seen.mean() < 1.6
+    assert f_unseen.mean() > 1.5 * f_seen.mean() and f_unseen.median() > 1.3
+    assert f_unseen.max() > 5.0 and f_unseen.max() <= bonus.config.max_scale  # spans (1, M]
+
+
+def test_raw_variance_alone_would_pin_the_factor_at_one(seen):
+    """The public release's defect: clamp(zeta, 1, M) with raw zeta < 1 is always 1."""
+    bonus = eme()
+    with torch.no_grad():
+        zeta = bonus.rewards.variance(seen, torch.zeros(len(seen), dtype=torch.long))
+    assert zeta.max() < 1.0
+    assert torch.all(torch.clamp(zeta, 1.0, 30.0) == 1.0)
+
+
+def _rollout(x: torch.Tensor, t: int = 16, n: int = 2) -> RolloutStorage:
+    s = RolloutStorage(t, n, tuple(x.shape[1:]), 3)
+    s.x[:] = x[: t * n].view(t, n, *x.shape[1:])
+    s.next_x[:-1] = s.x[1:]
+    s.next_x[-1] = x[t * n : t * n + n]
+    s.episode_start[0] = True
+    s.poses[:, :, 0] = torch.arange(t).float()[:, None] * 0.25
+    s.next_poses[:, :, 0] = s.poses[:, :, 0] + 0.25
+    return s
+
+
+def test_compute_equals_distance_times_factor_and_update_trains(seen):
+    bonus = eme()
+    storage = _rollout(seen)
+    b = bonus.compute(storage.transitions())
+    x, nx = storage.transitions().flat("x"), storage.transitions().flat("next_x")
+    a = storage.transitions().flat("actions")
+    with torch.no_grad():
+        expected = bonus.distance(x, nx) * bonus.scale_factor(x, a)[0]
+    assert torch.allclose(b.reshape(-1), expected, rtol=1e-4)
+    assert (b >= 0).all() and torch.isfinite(b).all()
+    policy = ActorCritic(EncoderConfig(hidden=32), RES, RES, 3)
+    before = [p.clone() for p in bonus.metric.parameters()]
+    metrics = bonus.update(storage.transitions(), policy)
+    assert set(metrics) == {"metric_loss", "reward_loss", "zeta_mean"}
+    assert any(not torch.equal(p0, p1) for p0, p1 in zip(before, bonus.metric.parameters()))
+    assert torch.isfinite(bonus.zeta_mean)
+
+
+def test_ablations_static_and_episodic(seen):
+    storage = _rollout(seen)
+    static = eme(scale="static")
+    with torch.no_grad():
+        d = static.distance(storage.transitions().flat("x"), storage.transitions().flat("next_x"))
+    assert torch.allclose(static.compute(storage.transitions()).reshape(-1), d, rtol=1e-4)
+    ep = eme(scale="episodic")
+    storage.next_poses[:] = 0.0  # the agent never moves: the count grows 1, 2, 3, ...
+    b = ep.compute(storage.transitions())
+    with torch.no_grad():
+        d = ep.distance(storage.transitions().flat("x"), storage.transitions().flat("next_x")).view(16, 2)
+    counts = torch.arange(1, 17).float()[:, None]
+    assert torch.allclose(b, d / counts.sqrt(), rtol=1e-4)
+    with pytest.raises(ConfigError):
+        EMEConfig(scale="count")
+
+
+def test_episodic_counter_keys_and_resets():
+    cfg = CountConfig(cell=0.5, heading_bins=12)
+    poses = torch.tensor([[[0.1, 0.1, 0.0, 5.0]], [[0.2, 0.3, 0.0, 20.0]], [[0.2, 0.3, 0.0, 40.0]], [[0.9, 0.3, 0.0, 40.0]]])
+    keys = pose_keys(poses, cfg)
+    assert keys[0, 0] == keys[1, 0] and keys[1, 0] != keys[2, 0] and keys[2, 0] != keys[3, 0]
+    counter = EpisodicCounter(1, cfg)
+    starts = torch.tensor([[True], [False], [False], [False]])
+    assert counter.visit(poses, starts)[:, 0].tolist() == [1, 2, 1, 1]
+    assert counter.visit(poses[:2], torch.tensor([[False], [False]]))[:, 0].tolist() == [3, 4]  # same episode
+    assert counter.visit(poses[:2], torch.tensor([[True], [False]]))[:, 0].tolist() == [1, 2]  # a new one

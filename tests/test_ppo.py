@@ -1,0 +1,153 @@
+"""PPO's pieces: GAE, the bonus reaching the advantages, truncation bootstrap, terminal observations, the update."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from eme_nav.env.vector import ExploreVectorEnv
+from eme_nav.errors import ConfigError
+from eme_nav.rl.encoder import EncoderConfig, obs_to_tensor
+from eme_nav.rl.policy import ActorCritic
+from eme_nav.rl.ppo import PPOBatch, PPOConfig, RewardNormalizer, RunningMeanStd, compute_gae, ppo_update
+from eme_nav.rl.storage import RolloutStorage
+from eme_nav.training.train import Rollout, TrainConfig, advantages_and_returns
+
+
+def test_gae_matches_a_hand_computation():
+    gamma, lam = 0.9, 0.8
+    r = torch.tensor([[1.0], [0.0], [2.0]])
+    v = torch.tensor([[0.5], [0.4], [0.3]])
+    done = torch.tensor([[False], [True], [False]])
+    last = torch.tensor([0.7])
+    adv, ret = compute_gae(r, v, done, last, gamma, lam)
+    d2 = 2.0 + gamma * 0.7 - 0.3
+    d1 = 0.0 - 0.4  # episode ended after step 1: no bootstrap
+    d0 = 1.0 + gamma * 0.4 - 0.5
+    expected = torch.tensor([[d0 + gamma * lam * d1], [d1], [d2]])
+    assert torch.allclose(adv, expected)
+    assert torch.allclose(ret, adv + v)
+
+
+def _storage(t=6, n=2):
+    s = RolloutStorage(t, n, (1, 2, 2), 3)
+    s.values.uniform_(-1, 1, generator=torch.Generator().manual_seed(0))
+    return s
+
+
+def test_a_bonus_changes_the_advantages():
+    s, ppo = _storage(), PPOConfig()
+    last = torch.zeros(2)
+    base, _ = advantages_and_returns(s, torch.zeros(6, 2), last, ppo)
+    bonus = torch.zeros(6, 2)
+    bonus[3, 1] = 1.0
+    shaped, _ = advantages_and_returns(s, bonus, last, ppo)
+    changed = (shaped - base).abs() > 1e-6
+    assert changed[:4, 1].all() and not changed[4:, 1].any() and not changed[:, 0].any()
+
+
+def test_truncation_bootstraps_the_terminal_value_and_termination_does_not():
+    ppo = PPOConfig(gamma=0.5, gae_lambda=1.0)
+    s = _storage(t=1, n=2)
+    s.values.zero_()
+    s.truncated[0, 0] = True
+    s.terminated[0, 1] = True
+    s.bootstrap[0] = torch.tensor([4.0, 4.0])  # only the truncated episode may use it
+    adv, _ = advantages_and_returns(s, torch.zeros(1, 2), torch.tensor([100.0, 100.0]), ppo)
+    assert adv.tolist() == [[2.0, 0.0]]
+
+
+def test_rollout_next_observation_at_auto_reset_is_the_terminal_one():
+    from eme_nav.env.core import EnvConfig
+    from eme_nav.render.camera import CameraConfig
+    from eme_nav.sim.simulator import SimConfig
+
+    cfg = EnvConfig(sim=SimConfig(camera=CameraConfig(width=64, height=64)), max_steps=5)
+    envs = ExploreVectorEnv(2, "test", cfg)
+    enc = EncoderConfig()
+    policy = ActorCritic(enc, 64, 64, 3)
+    storage = RolloutStorage(8, 2, (4, 64, 64), 3)
+    rollout = Rollout(envs, enc, seed=0, hidden=policy.initial_hidden(2))
+    finished, info, _ = rollout.collect(policy, storage, torch.Generator().manual_seed(0))
+    assert len(finished) == 2 and storage.truncated[4].all() and not storage.truncated[:4].any()
+    # after the end, next_x is the finished episode's last view, x[t+1] the new episode's first
+    assert not torch.equal(storage.next_x[4], storage.x[5])
+    assert storage.episode_start[5].all() and storage.episode_start[0].all() and not storage.episode_start[1:5].any()
+    for t in (0, 1, 2, 3, 5, 6):
+        assert torch.equal(storage.next_x[t], storage.x[t + 1])
+    # the terminal observation's pose continues the trajectory (within one step of the last pose)
+    gap = (storage.next_poses[4, :, :2] - storage.poses[4, :, :2]).norm(dim=1)
+    assert (gap <= 0.25 + 1e-5).all()
+    assert (storage.bootstrap[4] != 0).all() and (storage.bootstrap[:4] == 0).all()
+
+
+def test_ppo_update_moves_the_policy_towards_positive_advantages():
+    torch.manual_seed(0)
+    enc = EncoderConfig(hidden=32)
+    policy = ActorCritic(enc, 64, 64, 3)
+    t, n = 16, 4
+    x = torch.rand(t, n, 4, 64, 64)
+    actions = torch.zeros(t, n, dtype=torch.long)  # action 0 was good everywhere
+    with torch.no_grad():
+        logp, _, values, _ = policy.evaluate(x.reshape(-1, 4, 64, 64), torch.zeros(t * n, 0), torch.zeros(t * n), actions.reshape(-1))
+    batch = PPOBatch(x, actions, logp.view(t, n), values.view(t, n), torch.ones(t, n), values.view(t, n) + 1.0,
+                     torch.zeros(t, n, dtype=torch.bool), torch.zeros(n, 0))
+    opt = torch.optim.Adam(policy.parameters(), lr=1e-3)
+    cfg = PPOConfig(epochs=4, num_minibatches=4, normalize_advantages=False)
+    stats = ppo_update(policy, opt, batch, cfg, clip=0.2)
+    with torch.no_grad():
+        new_logp, _, _, _ = policy.evaluate(x.reshape(-1, 4, 64, 64), torch.zeros(t * n, 0), torch.zeros(t * n), actions.reshape(-1))
+    assert new_logp.mean() > logp.mean()
+    for key in ("policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac", "explained_variance"):
+        assert np.isfinite(stats[key])
+    assert stats["approx_kl"] > 0
+
+
+def test_recurrent_policy_replays_the_rollout_and_resets_at_episode_starts():
+    torch.manual_seed(0)
+    policy = ActorCritic(EncoderConfig(hidden=16), 64, 64, 3, recurrent=True)
+    x = torch.rand(5, 2, 4, 64, 64)
+    starts = torch.zeros(5, 2, dtype=torch.bool)
+    starts[0] = True
+    starts[3, 1] = True
+    h = policy.initial_hidden(2)
+    step_logits = []
+    for t in range(5):  # step by step, as in the rollout
+        logits, _, h = policy(x[t], h, starts[t])
+        step_logits.append(logits)
+    replay, _, _ = policy(x.reshape(-1, 4, 64, 64), policy.initial_hidden(2), starts.reshape(-1))
+    assert torch.allclose(torch.stack(step_logits).reshape(-1, 3), replay, atol=1e-5)
+    fresh, _, _ = policy(x[3, 1:], policy.initial_hidden(1), torch.ones(1, dtype=torch.bool))
+    assert torch.allclose(replay.view(5, 2, 3)[3, 1], fresh[0], atol=1e-5)
+
+
+def test_running_statistics_merge_like_one_pass():
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(2, 3, 500), rng.normal(-1, 1, 300)
+    rms = RunningMeanStd()
+    rms.update(a)
+    rms.update(b)
+    both = np.concatenate([a, b])
+    assert rms.mean == pytest.approx(both.mean(), abs=1e-3) and rms.var == pytest.approx(both.var(), rel=1e-3)
+    norm = RewardNormalizer(0.99, 2)
+    out = norm(torch.ones(10, 2) * 5.0)
+    assert torch.isfinite(out).all() and (out > 0).all()
+
+
+def test_bad_ppo_and_train_configs():
+    with pytest.raises(ConfigError, match="clip"):
+        PPOConfig(clip=0)
+    with pytest.raises(ConfigError, match="bonus"):
+        TrainConfig(bonus="curiosity")
+    with pytest.raises(ConfigError, match="one rollout"):
+        TrainConfig(total_steps=10)
+
+
+def test_obs_to_tensor_scales_and_orders_channels():
+    obs = {"rgb": np.full((2, 4, 4, 3), 255, np.uint8), "depth": np.full((2, 4, 4, 1), 20.0, np.float32),
+           "category": np.full((2, 4, 4, 1), 3, np.int32)}
+    x = obs_to_tensor(obs, EncoderConfig(semantic=True, semantic_channels=4))
+    assert x.shape == (2, 3 + 1 + 4, 4, 4)
+    assert torch.all(x[:, :3] == 1) and torch.all(x[:, 3] == 1)  # depth clipped at max_depth
+    assert torch.all(x[:, 4 + 3] == 1) and torch.all(x[:, 4:7] == 0)

@@ -1,0 +1,97 @@
+"""Real training runs on tiny budgets: outputs, every bonus, kill-and-resume, evaluation."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from eme_nav.bonus.registry import BONUSES
+from eme_nav.cli import main
+from eme_nav.rl.ppo import PPOConfig
+from eme_nav.training.train import TrainConfig, train
+
+TINY = dict(scenes="scenes/train/train_000", num_envs=2, episode_steps=24, ppo=PPOConfig(num_steps=16, num_minibatches=2))
+
+
+def rows(run: Path) -> list[dict]:
+    with (run / "metrics.csv").open() as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.parametrize("bonus", BONUSES)
+def test_every_bonus_trains_end_to_end(tmp_path, bonus):
+    cfg = TrainConfig(bonus=bonus, total_steps=3 * 2 * 16, **TINY)
+    ckpt = train(cfg, tmp_path, progress=False)
+    assert ckpt.is_file() and (tmp_path / "config.json").is_file() and any((tmp_path / "tb").iterdir())
+    log = rows(tmp_path)
+    assert [int(r["update"]) for r in log] == [1, 2, 3]
+    assert [int(r["global_step"]) for r in log] == [32, 64, 96]
+    for key in ("sps", "approx_kl", "clipfrac", "explained_variance", "policy_loss", "value_loss", "entropy",
+                "coverage_now", "bonus_raw_mean"):
+        assert key in log[0]
+    assert int(log[1]["episodes"]) == 2  # 24-step episodes end inside the second rollout
+    if bonus != "none":
+        assert float(log[-1]["bonus_raw_mean"]) > 0 and "bonus_metric_loss" in log[0]
+    state = torch.load(ckpt, weights_only=False)
+    assert state["update"] == 3 and state["global_step"] == 96
+
+
+def test_killed_run_resumes_without_loss_or_duplication(tmp_path):
+    run = tmp_path / "run"
+    args = [sys.executable, "-m", "eme_nav.cli", "train", "--bonus", "eme", "--scenes", "scenes/train/train_000",
+            "--steps", str(8 * 2 * 16), "--envs", "2", "--seed", "3", "--checkpoint-every", "2", "--quiet", "--out", str(run)]
+    proc = subprocess.Popen(args + ["--rollout-steps", "16", "--episode-steps", "24"], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE)
+    deadline = time.time() + 240
+    while time.time() < deadline:  # kill it between checkpoints: 3 updates logged, 2 saved
+        if (run / "metrics.csv").exists() and len(rows(run)) >= 3:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    logged = rows(run)
+    saved = torch.load(run / "ckpt.pt", weights_only=False)
+    assert len(logged) >= 3 and 2 <= saved["update"] <= len(logged)
+    assert main(["train", "--bonus", "eme", "--scenes", "scenes/train/train_000", "--steps", str(8 * 2 * 16), "--envs", "2",
+                 "--seed", "3", "--checkpoint-every", "2", "--quiet", "--out", str(run), "--resume",
+                 "--rollout-steps", "16", "--episode-steps", "24"]) == 0
+    final = rows(run)
+    assert [int(r["update"]) for r in final] == list(range(1, 9))
+    assert [int(r["global_step"]) for r in final] == [32 * k for k in range(1, 9)]
+    # rows up to the checkpoint are the original ones, kept as they were
+    assert final[: saved["update"]] == logged[: saved["update"]]
+    assert torch.load(run / "ckpt.pt", weights_only=False)["update"] == 8
+
+
+def test_resume_refuses_a_different_config(tmp_path, capsys):
+    cfg = TrainConfig(bonus="none", total_steps=2 * 2 * 16, **TINY)
+    train(cfg, tmp_path, progress=False)
+    other = TrainConfig(bonus="none", total_steps=2 * 2 * 16, seed=9, **TINY)
+    from eme_nav.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="config differs"):
+        train(other, tmp_path, resume=True, progress=False)
+
+
+def test_eval_of_a_checkpoint_and_of_the_reference_agents(tmp_path, capsys):
+    ckpt = train(TrainConfig(bonus="eme", total_steps=2 * 2 * 16, **TINY), tmp_path / "run", progress=False)
+    for who in (["--checkpoint", str(ckpt)], ["--agent", "random"], ["--agent", "frontier"]):
+        out = tmp_path / who[-1].replace("/", "_")
+        assert main(["eval", *who, "--scenes", "scenes/test/test_000", "--episodes", "2", "--steps", "30", "--seed", "1",
+                     "--json", "--quiet", "--out", str(out)]) == 0
+        printed = json.loads(capsys.readouterr().out)
+        saved = json.loads((out / "eval.json").read_text())
+        assert printed["overall"] == saved["overall"] and saved["overall"]["episodes"] == 2
+        assert 0 < saved["overall"]["coverage"]["mean"] <= 1
+        assert len(list((out / "maps").glob("*.png"))) == 2
+    assert main(["eval", "--checkpoint", str(tmp_path / "missing.pt"), "--quiet"]) == 2
+    assert "checkpoint not found" in capsys.readouterr().err
