@@ -2,8 +2,6 @@
 
 from gymnasium.envs.registration import register
 
-from eme_nav import _numba_setup  # noqa: F401  (before any parallel kernel runs)
-
 __version__ = "0.1.0"
 
 register(id="eme_nav/Explore-v0", entry_point="eme_nav.env.explore:ExploreEnv", max_episode_steps=None)

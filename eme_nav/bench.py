@@ -6,7 +6,6 @@ Never timed in unit tests: ``eme-nav bench ...`` prints the figures that go into
 
 from __future__ import annotations
 
-import gc
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -34,39 +33,45 @@ def rss_mb() -> float:
     return 0.0
 
 
-def _interleaved(runs: dict[str, Callable[[], None]], seconds: float, rounds: int = 5) -> dict[str, float]:
-    """Calls per second of each function, alternating between them in ``rounds`` slices."""
-    calls = dict.fromkeys(runs, 0)
-    spent = dict.fromkeys(runs, 0.0)
+def _interleaved(runs: dict[str, Callable[[], None]], seconds: float, rounds: int = 7) -> dict[str, float]:
+    """Calls per second of each function: the median over ``rounds`` slices, the functions taking
+    turns, so that a burst of load on a shared machine hits one slice of each, not one function."""
+    rates: dict[str, list[float]] = {name: [] for name in runs}
     for fn in runs.values():  # warm-up: JIT compilation, caches
         fn()
     for _ in range(rounds):
         for name, fn in runs.items():
-            end = time.perf_counter() + seconds / rounds
+            calls, start = 0, time.perf_counter()
+            end = start + seconds / rounds
             while True:
-                t = time.perf_counter()
                 fn()
-                spent[name] += time.perf_counter() - t
-                calls[name] += 1
-                if time.perf_counter() >= end:
+                calls += 1
+                now = time.perf_counter()
+                if now >= end:
                     break
-    return {name: calls[name] / spent[name] for name in runs}
+            rates[name].append(calls / (now - start))
+    return {name: float(np.median(r)) for name, r in rates.items()}
 
 
 def bench_render(scene: str | Path, envs: int = 8, sizes: tuple[int, ...] = (128, 256), seconds: float = 2.0, seed: int = 0) -> dict:
-    """Frames/s of the raw Embree cast, depth, RGB-D, RGB-D+semantic and a full env step."""
-    rss0 = rss_mb()
+    """Frames/s of the raw Embree cast, depth, RGB-D, RGB-D+semantic and a full env step.
+
+    ``raw_cast`` is Embree alone on prebuilt rays; the render modes add ray generation and
+    shading; ``env_step`` adds moving, coverage and the Gymnasium plumbing. All renders use
+    poses recorded from the env's own random walk, so every mode sees the same kind of view.
+    """
     base = World.load(scene, SimConfig())
-    world_mb = rss_mb() - rss0
-    rng = np.random.default_rng(seed)
-    pose_sets = [
-        (np.stack([base.navmap.sample_navigable_point(rng) for _ in range(envs)]), rng.uniform(0, 360, envs))
-        for _ in range(8)
-    ]
     rows = []
     for size in sizes:
         camera = CameraConfig(width=size, height=size)
         renderer = Renderer(base.scene, base.caster, camera)
+        vec = ExploreVectorEnv(envs, scene, EnvConfig(sim=replace(SimConfig(), camera=camera), semantic=True))
+        vec.reset(seed=seed)
+        actions = np.random.default_rng(seed).integers(0, 3, (4096, envs))
+        pose_sets = []  # the renders are timed at poses the env's agents really visit
+        for a in actions[:64]:
+            obs, *_ = vec.step(a)
+            pose_sets.append((obs["pose"][:, :3].astype(np.float64), obs["pose"][:, 3].astype(np.float64)))
         rays = [renderer.rays(p, y).reshape(-1, 6) for p, y in pose_sets]
         k = iter(range(1 << 62))
 
@@ -76,12 +81,6 @@ def bench_render(scene: str | Path, envs: int = 8, sizes: tuple[int, ...] = (128
         def raw():
             base.caster.distance(rays[next(k) % len(rays)])
 
-        gc.collect()
-        rss1 = rss_mb()
-        vec = ExploreVectorEnv(envs, scene, EnvConfig(sim=replace(SimConfig(), camera=camera), semantic=True))
-        vec.reset(seed=seed)
-        env_mb = rss_mb() - rss1
-        actions = np.random.default_rng(seed).integers(0, 3, (4096, envs))
         runs = {
             "raw_cast": raw,
             "depth": lambda: renderer.render(*pose(), rgb=False, semantic=False),
@@ -96,42 +95,61 @@ def bench_render(scene: str | Path, envs: int = 8, sizes: tuple[int, ...] = (128
             "fps": {name: round(v, 1) for name, v in fps.items()},
             "rgbd_semantic_vs_raw": round(fps["rgbd_semantic"] / fps["raw_cast"], 3),
             "env_step_vs_rgbd_semantic": round(fps["env_step"] / fps["rgbd_semantic"], 3),
-            "env_mb_including_its_world": round(env_mb, 1),
         })
         del vec
+    memory = _memory(scene, envs, seed)
     result = {
         "scene": str(base.scene.path),
         "triangles": base.scene.num_triangles,
         "envs": envs,
-        "world_mb": round(world_mb, 1),
-        "per_env_mb": _per_env_mb(scene, envs, seed),
+        "world_mb": memory["world"],
+        "per_env_mb": round((memory["envs"] - memory["env"]) / max(envs - 1, 1), 2),
         "rows": rows,
     }
     result["table"] = _table(result)
     return result
 
 
-def _per_env_mb(scene, envs: int, seed: int) -> float:
-    """Memory one more agent costs: RSS of an N-agent env minus a 1-agent env, over N - 1."""
-    if envs < 2:
-        return 0.0
-    sizes = []
-    for n in (1, envs):
-        gc.collect()
-        before = rss_mb()
-        vec = ExploreVectorEnv(n, scene, EnvConfig(semantic=True))
-        vec.reset(seed=seed)
-        for _ in range(3):
-            vec.step(np.zeros(n, np.int64))
-        sizes.append(rss_mb() - before)
-        del vec
-    return round((sizes[1] - sizes[0]) / (envs - 1), 2)
+_MEMORY_PROBE = """
+import gc, json, sys, numpy as np
+from eme_nav.bench import rss_mb
+from eme_nav.env.core import EnvConfig
+from eme_nav.env.vector import ExploreVectorEnv
+from eme_nav.sim.simulator import World
+scene, n, seed = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+base = rss_mb()
+if n == 0:
+    keep = World.load(scene)
+else:
+    keep = ExploreVectorEnv(n, scene, EnvConfig(semantic=True))
+    keep.reset(seed=seed)
+    for _ in range(5):
+        keep.step(np.zeros(n, np.int64))
+gc.collect()
+print(json.dumps(rss_mb() - base))
+"""
+
+
+def _memory(scene, envs: int, seed: int) -> dict[str, float]:
+    """Resident MB each of: one world; a 1-agent env; an N-agent env — each in a fresh process,
+    so that nothing measured earlier in this one is counted."""
+    import json
+    import subprocess
+    import sys
+
+    out = {}
+    for key, n in (("world", 0), ("env", 1), ("envs", envs)):
+        run = subprocess.run([sys.executable, "-c", _MEMORY_PROBE, str(scene), str(n), str(seed)],
+                             capture_output=True, text=True, check=True)
+        out[key] = round(json.loads(run.stdout.strip().splitlines()[-1]), 1)
+    return out
 
 
 def _table(r: dict) -> str:
     lines = [
         f"scene {r['scene']} ({r['triangles']:,} triangles), {r['envs']} agents per call",
-        f"memory: world {r['world_mb']} MB (scene + BVH + navigable map), {r['per_env_mb']} MB per extra agent",
+        f"memory: one world {r['world_mb']} MB resident (scene, textures, BVH, navigable map, renderer), "
+        f"{r['per_env_mb']} MB per extra agent",
         "",
         "| size | raw cast | depth | RGB-D | RGB-D+sem | env step | RGB-D+sem / raw | env step / RGB-D+sem |",
         "|---|---|---|---|---|---|---|---|",
@@ -144,3 +162,63 @@ def _table(r: dict) -> str:
         )
     lines.append("(frames/s = agent views per second)")
     return "\n".join(lines)
+
+
+def bench_train(scenes: str = "train", envs: int = 8, resolution: int = 64, updates: int = 3, rounds: int = 2,
+                seed: int = 0, bonuses: tuple[str, ...] = ("none", "eme")) -> dict:
+    """Steps/s of the environment alone (random actions), PPO, and PPO + each bonus, side by side.
+
+    Each round runs every variant once; per-update times come from the runs' own metrics
+    (the first update of each run is a warm-up and not counted).
+    """
+    import csv
+    import tempfile
+
+    from eme_nav.training.train import TrainConfig, train
+
+    steps = {name: 0 for name in ("env_only", *bonuses)}
+    seconds = dict.fromkeys(steps, 0.0)
+    breakdown: dict[str, dict[str, float]] = {b: {} for b in bonuses}
+    config = TrainConfig(scenes=scenes, num_envs=envs, resolution=resolution, seed=seed)
+    per_update = envs * config.ppo.num_steps
+    vec = ExploreVectorEnv(envs, scenes, config.env_config())
+    vec.reset(seed=seed)
+    actions = np.random.default_rng(seed).integers(0, 3, (per_update // envs, envs))
+    for _ in range(rounds):
+        t = time.perf_counter()
+        for a in actions:
+            vec.step(a)
+        seconds["env_only"] += time.perf_counter() - t
+        steps["env_only"] += per_update
+        for bonus in bonuses:
+            with tempfile.TemporaryDirectory() as tmp:
+                cfg = replace(config, bonus=bonus, total_steps=(updates + 1) * per_update)
+                train(cfg, tmp, progress=False)
+                with (Path(tmp) / "metrics.csv").open() as f:
+                    rows = list(csv.DictReader(f))[1:]
+            for row in rows:
+                for key in ("time_rollout_s", "time_bonus_compute_s", "time_ppo_s", "time_bonus_update_s"):
+                    breakdown[bonus][key] = breakdown[bonus].get(key, 0.0) + float(row[key])
+                    seconds[bonus] += float(row[key])
+                steps[bonus] += per_update
+    sps = {name: steps[name] / seconds[name] for name in steps}
+    result = {
+        "scenes": scenes, "envs": envs, "resolution": resolution, "updates_per_round": updates, "rounds": rounds,
+        "sps": {k: round(v, 1) for k, v in sps.items()},
+        "seconds_per_update": {b: {k: round(v / (rounds * updates), 3) for k, v in d.items()} for b, d in breakdown.items()},
+    }
+    for bonus in bonuses:
+        if bonus != "none":
+            result[f"{bonus}_vs_env_only"] = round(sps[bonus] / sps["env_only"], 3)
+            result[f"{bonus}_cost_vs_ppo"] = round(sps["none"] / sps[bonus], 3)
+    result["ppo_vs_env_only"] = round(sps["none"] / sps["env_only"], 3)
+    lines = [f"{envs} envs, {resolution}x{resolution} RGB-D, scenes {scenes}, {rounds} rounds x {updates} updates",
+             "| variant | steps/s | rollout s | bonus compute s | PPO update s | bonus update s |", "|---|---|---|---|---|---|",
+             f"| env only (random actions) | {sps['env_only']:.0f} | | | | |"]
+    for bonus in bonuses:
+        b = result["seconds_per_update"][bonus]
+        label = "PPO" if bonus == "none" else f"PPO + {bonus}"
+        lines.append(f"| {label} | {sps[bonus]:.0f} | {b['time_rollout_s']} | {b['time_bonus_compute_s']} | "
+                     f"{b['time_ppo_s']} | {b['time_bonus_update_s']} |")
+    result["table"] = "\n".join(lines)
+    return result

@@ -150,7 +150,8 @@ def cmd_render(args) -> int:
 def cmd_demo(args) -> int:
     from eme_nav.demo import run_demo
 
-    run_demo(args.scene, Path(args.out), steps=args.steps, seed=args.seed)
+    run_demo(Path(args.out), train_steps=args.train_steps, episodes=args.episodes, seed=args.seed, scene=args.scene,
+             resume=args.resume)
     return 0
 
 
@@ -193,6 +194,15 @@ def cmd_bench_render(args) -> int:
     from eme_nav.bench import bench_render
 
     result = bench_render(args.scene, envs=args.envs, sizes=tuple(args.sizes), seconds=args.seconds, seed=args.seed)
+    print(json.dumps(result, indent=2) if args.json else result["table"])
+    return 0
+
+
+def cmd_bench_train(args) -> int:
+    from eme_nav.bench import bench_train
+
+    result = bench_train(args.scenes, envs=args.envs, resolution=args.resolution, updates=args.updates, rounds=args.rounds,
+                         seed=args.seed, bonuses=tuple(args.bonuses))
     print(json.dumps(result, indent=2) if args.json else result["table"])
     return 0
 
@@ -252,9 +262,11 @@ def build_parser() -> argparse.ArgumentParser:
     ren.add_argument("--out", default="render")
     ren.set_defaults(func=cmd_render)
 
-    demo = sub.add_parser("demo", help="the main job: render views, walk an episode, report coverage, draw the map")
-    demo.add_argument("--scene", default=None, help="scene to use (default: the first shipped test house)")
-    demo.add_argument("--steps", type=int, default=500)
+    demo = sub.add_parser("demo", help="the main job: views, a short EME training run, evaluation on an unseen house")
+    demo.add_argument("--scene", default=None, help="evaluation scene (default: the first shipped test house)")
+    demo.add_argument("--train-steps", type=int, default=16_384)
+    demo.add_argument("--episodes", type=int, default=2, help="evaluation episodes per agent")
+    demo.add_argument("--resume", action="store_true", help="continue an interrupted demo's training run")
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--out", default="demo_out")
     demo.set_defaults(func=cmd_demo)
@@ -305,6 +317,17 @@ def build_parser() -> argparse.ArgumentParser:
     br.add_argument("--seed", type=int, default=0)
     br.add_argument("--json", action="store_true")
     br.set_defaults(func=cmd_bench_render)
+
+    bt = bench.add_parser("train", help="steps/s of the env alone, PPO and PPO + bonus, side by side")
+    bt.add_argument("--scenes", default="train")
+    bt.add_argument("--envs", type=int, default=8)
+    bt.add_argument("--resolution", type=int, default=64)
+    bt.add_argument("--updates", type=int, default=3, help="timed updates per run and round")
+    bt.add_argument("--rounds", type=int, default=2)
+    bt.add_argument("--bonuses", nargs="+", default=["none", "eme"])
+    bt.add_argument("--seed", type=int, default=0)
+    bt.add_argument("--json", action="store_true")
+    bt.set_defaults(func=cmd_bench_train)
 
     gen = sub.add_parser("generate", help="generate procedural MP3D-style houses (one, or the shipped splits)")
     gen.add_argument("--seed", type=int, default=0)

@@ -1,66 +1,67 @@
-"""The README's main job: one agent walks an episode in a shipped house; views, coverage and map are written."""
+"""The README's main job, on shipped scenes: look around, train EME briefly, evaluate on an unseen house.
+
+Writes what people look at: the first views, the training curve, coverage over an episode for
+the trained agent against the random one, and top-down maps of their episodes.
+"""
 
 from __future__ import annotations
 
+import csv
 import json
+import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
-from eme_nav.env.core import EnvConfig
+from eme_nav.agents import RandomAgent
 from eme_nav.env.explore import ExploreEnv
 from eme_nav.scene.catalog import list_scenes
-from eme_nav.viz.topdown import colorize_depth, colorize_ids, topdown_image, write_png
+from eme_nav.training.evaluate import PolicyAgent, evaluate
+from eme_nav.training.train import TrainConfig, train, write_json_atomic
+from eme_nav.viz.plots import plot_curves
+from eme_nav.viz.topdown import colorize_depth, colorize_ids, write_png
 
 
-def bump_and_turn(rng: np.random.Generator, collided: bool, turns_left: int) -> tuple[int, int]:
-    """Walk straight; after a collision turn a random 30-180° one way. Returns (action, turns left)."""
-    if turns_left > 0:
-        return 1, turns_left - 1
-    if collided:
-        return 1, int(rng.integers(3, 18))
-    return 0, 0
-
-
-def run_demo(scene: str | None, out: Path, steps: int = 500, seed: int = 0) -> dict:
-    scene_path = list_scenes(scene if scene is not None else "test")[0]
-    env = ExploreEnv(scene_path, EnvConfig(max_steps=steps, semantic=True))
-    obs, info = env.reset(seed=seed)
+def run_demo(out: Path, train_steps: int = 16_384, episodes: int = 2, seed: int = 0, scene: str | None = None,
+             resume: bool = False) -> dict:
+    test_scene = list_scenes(scene if scene is not None else "test")[0]
     out.mkdir(parents=True, exist_ok=True)
+
+    env = ExploreEnv(test_scene, replace(TrainConfig().env_config(), semantic=True))
+    obs, info = env.reset(seed=seed)
     write_png(out / "first_rgb.png", obs["rgb"])
     write_png(out / "first_depth.png", colorize_depth(obs["depth"][..., 0], env.config.sim.camera.max_depth))
     write_png(out / "first_semantic.png", colorize_ids(obs["semantic"][..., 0]))
-    print(f"scene {scene_path}\nstart {np.round(info['position'], 2).tolist()}, heading {info['heading']:.0f}°, "
-          f"explorable {info['explorable_m2']:.1f} m²")
-    rng = np.random.default_rng(seed)
-    collided, turns, curve = False, 0, [info["coverage"]]
-    with tqdm(total=steps, desc="walking", unit="step") as bar:
-        for _ in range(steps):
-            action, turns = bump_and_turn(rng, collided, turns)
-            obs, _, terminated, truncated, info = env.step(action)
-            collided = info["collision"]
-            curve.append(info["coverage"])
-            bar.set_postfix(coverage=f"{info['coverage']:.3f}")
-            bar.update()
-            if terminated or truncated:
-                break
-    agent = env.core.sim.agents[0]
-    world = env.core.sim.worlds[agent.world]
-    explorable = world.navmap.explorable_mask(agent.start)
-    image = topdown_image(world.navmap, agent.state.storey, agent.coverage.explored(0), np.array(agent.path), explorable)
-    write_png(out / "topdown.png", image)
-    write_png(out / "last_rgb.png", obs["rgb"])
+    print(f"1/3 views of {test_scene.parent.name} from {np.round(info['position'], 2).tolist()} -> {out}/first_*.png")
+
+    print(f"2/3 training EME reward-free on the shipped train split for {train_steps} steps")
+    config = TrainConfig(scenes="train", bonus="eme", total_steps=train_steps, seed=seed)
+    ckpt = train(config, out / "run", resume=resume and (out / "run" / "ckpt.pt").exists())
+
+    print(f"3/3 evaluating on {test_scene.parent.name} (never seen in training), {episodes} episodes each")
+    trained = evaluate(PolicyAgent(ckpt), test_scene, episodes, seed + 1, config.env_config(), out=out / "eval_eme")
+    rand = evaluate(RandomAgent(), test_scene, episodes, seed + 1, config.env_config(), out=out / "eval_random")
+    curves = {f"EME ({train_steps} steps)": np.array([e["curve"] for e in trained["episodes"]]),
+              "random": np.array([e["curve"] for e in rand["episodes"]])}
+    plot_curves(curves, out / "coverage.png", "step", "coverage ratio", f"coverage on unseen {test_scene.parent.name}")
+    with (out / "run" / "metrics.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    plot_curves({"running episodes": np.array([[float(r["coverage_now"]) for r in rows]])}, out / "training.png",
+                "environment steps", "coverage ratio", "EME training (train split)",
+                x={"running episodes": np.array([int(r["global_step"]) for r in rows])})
+    first_map = sorted((out / "eval_eme" / "maps").glob("*.png"))[0]
+    shutil.copyfile(first_map, out / "topdown.png")
     summary = {
-        "scene": str(scene_path),
-        "steps": len(curve) - 1,
-        "coverage": info["coverage"],
-        "explored_m2": info["explored_m2"],
-        "explorable_m2": info["explorable_m2"],
-        "collisions": agent.collisions,
-        "coverage_curve": curve,
+        "test_scene": str(test_scene),
+        "train_steps": train_steps,
+        "eme": trained["overall"],
+        "random": rand["overall"],
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=1))
-    print(f"coverage {info['coverage']:.3f} ({info['explored_m2']:.1f} of {info['explorable_m2']:.1f} m²) after "
-          f"{summary['steps']} steps, {agent.collisions} collisions\nwrote {out}/topdown.png, first_*.png, last_rgb.png, summary.json")
+    write_json_atomic(summary, out / "summary.json")
+    e, r = trained["overall"], rand["overall"]
+    print(f"coverage on {test_scene.parent.name}: EME {e['coverage']['mean']:.3f} ± {e['coverage']['std']:.3f} "
+          f"({e['explored_m2']['mean']:.1f} m²), random {r['coverage']['mean']:.3f} ± {r['coverage']['std']:.3f} "
+          f"({r['explored_m2']['mean']:.1f} m²)")
+    print(f"wrote {out}/coverage.png, training.png, topdown.png, first_*.png, summary.json, run/, eval_*/")
     return summary

@@ -9,7 +9,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "eme_nav"
 # Each layer may import only itself and the layers before it (the brief's one-way architecture).
-LAYERS = ["errors", "scene", "render", "sim", "env", "viz", "top"]
+LAYERS = ["errors", "scene", "render", "sim", "env", "agents", "rl", "bonus", "viz", "training", "top"]
 TOP = {"cli", "demo", "bench"}
 
 
@@ -17,9 +17,7 @@ def _layer(module: str) -> str:
     parts = module.split(".")
     if parts[0] != "eme_nav" or len(parts) == 1:
         return "top"
-    name = parts[1].lstrip("_")
-    if name in ("numba_setup",):
-        return "errors"
+    name = parts[1]
     return "top" if name in TOP else name
 
 

@@ -31,8 +31,10 @@ class FrontierConfig:
     """Planner settings.
 
     Attributes:
-        min_cluster: frontier clusters (8-connected) with fewer cells are specks, skipped while a
-            larger cluster remains.
+        min_cluster: frontier clusters (8-connected) with fewer cells are specks (behind furniture,
+            in corners), skipped while a larger cluster remains. 15 cells is 0.75 m of frontier,
+            just under a doorway's passable width; 3 cells wasted ~5 coverage points at 500 steps
+            on the test houses chasing specks.
         lookahead: metres along the path to the waypoint the agent steers at (cut short where the
             straight line to it leaves the navigable map), so it does not zig-zag on grid steps.
         replan_every: steps between replans while nothing else triggers one (new frontiers appear).
@@ -43,7 +45,7 @@ class FrontierConfig:
         give_up_radius: metres around a given-up goal that are no longer goals this episode.
     """
 
-    min_cluster: int = 3
+    min_cluster: int = 15
     lookahead: float = 0.6
     replan_every: int = 10
     hysteresis: float = 1.0
@@ -91,8 +93,6 @@ class FrontierAgent:
         """Bind to ``env`` (already reset); ``seed`` is unused: the policy is deterministic."""
         if env.core.sim is None:
             raise RuntimeError("reset the env before the agent: the agent reads its simulator")
-        if env.config.sim.actions.turn_angle <= 0:
-            raise RuntimeError("the frontier agent needs turning actions")
         self._env = env
         self._regions = {}
         self._plans = [None] * env.num_envs
@@ -220,15 +220,12 @@ class FrontierAgent:
         return LEFT if error > 0 else RIGHT
 
     def _give_up(self, i: int, goal: int, nav: NavMap) -> None:
-        """Mark a disk around an unreachable-in-practice goal so it is not chosen again this episode."""
+        """Mark a disk around a goal the agent keeps bumping into short of, so it is not chosen again."""
         r, c = np.unravel_index(goal, nav.shape)
         k = int(math.ceil(self.config.give_up_radius / nav.config.cell_size))
-        rr, cc = np.ogrid[-k : k + 1, -k : k + 1]
-        disk = rr**2 + cc**2 <= k * k
-        r0, c0 = r - k, c - k
-        rs, cs = slice(max(r0, 0), r + k + 1), slice(max(c0, 0), c + k + 1)
-        view = self._given_up[i][rs, cs]
-        view |= disk[rs.start - r0 : rs.start - r0 + view.shape[0], cs.start - c0 : cs.start - c0 + view.shape[1]]
+        rs, cs = slice(max(r - k, 0), r + k + 1), slice(max(c - k, 0), c + k + 1)
+        rr, cc = np.ogrid[rs, cs]
+        self._given_up[i][rs, cs] |= (rr - r) ** 2 + (cc - c) ** 2 <= k * k
 
 
 def _line_of_sight(mask: np.ndarray, start: np.ndarray, ends: np.ndarray) -> np.ndarray:

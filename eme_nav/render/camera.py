@@ -12,7 +12,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from eme_nav.errors import ConfigError
 
@@ -75,23 +75,26 @@ def camera_axes(yaw_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return forward, right, down
 
 
-def world_rays(camera: CameraConfig, positions: np.ndarray, yaws: np.ndarray, offsets: np.ndarray | None = None) -> np.ndarray:
-    """``(N, H*W, 6)`` float32 rays for agents at base ``positions`` (N, 3) with ``yaws`` (N,)."""
+def world_rays(camera: CameraConfig, positions: np.ndarray, yaws: np.ndarray, offsets: np.ndarray | None = None,
+               out: np.ndarray | None = None) -> np.ndarray:
+    """``(N, H*W, 6)`` float32 rays for agents at base ``positions`` (N, 3) with ``yaws`` (N,),
+    written into ``out`` when given (a reused buffer saves the page faults of a fresh one)."""
     offsets = camera.camera_rays() if offsets is None else offsets
     positions = np.asarray(positions, np.float64).reshape(-1, 3)
     yaw = np.radians(np.asarray(yaws, np.float64).reshape(-1))
-    rays = np.empty((len(positions), len(offsets), 6), np.float32)
+    shape = (len(positions), len(offsets), 6)
+    rays = out if out is not None and out.shape == shape else np.empty(shape, np.float32)
     _fill_rays(positions, yaw, camera.sensor_height, np.ascontiguousarray(offsets, np.float64), rays)
     return rays
 
 
-@njit(parallel=True, cache=True)
+@njit(cache=True)
 def _fill_rays(positions, yaw, sensor_height, offsets, rays):  # pragma: no cover - compiled
     for a in range(positions.shape[0]):
         c = np.cos(yaw[a])
         s = np.sin(yaw[a])
         ox, oy, oz = positions[a, 0], positions[a, 1], positions[a, 2] + sensor_height
-        for p in prange(offsets.shape[0]):
+        for p in range(offsets.shape[0]):
             right = offsets[p, 0]
             rays[a, p, 0] = ox
             rays[a, p, 1] = oy

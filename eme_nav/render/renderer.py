@@ -31,12 +31,16 @@ class Renderer:
         self.caster = caster
         self.camera = camera
         self._offsets = camera.camera_rays()
+        self._rays: np.ndarray | None = None  # reused between renders of the same batch size
         self._atlas = TextureAtlas(scene)
         self._face_category = scene.face_category.astype(np.int32)
         self._face_instance = scene.face_instance.astype(np.int32)
         self._face_material = scene.face_material.astype(np.int32)
         self._corner_uv = np.ascontiguousarray(scene.corner_uv, np.float32)
         self._corner_color = np.ascontiguousarray(scene.corner_color, np.uint8)
+        textured = self._face_material >= 0
+        self._plain = np.where(textured, (self._corner_color == 255).all(axis=(1, 2)),
+                               (self._corner_color == self._corner_color[:, :1]).all(axis=(1, 2)))
 
     def set_texture(self, material: int, image: np.ndarray) -> None:
         """Overwrite texture ``material`` in place (same size): how the Noisy-TV screen changes."""
@@ -57,7 +61,7 @@ class Renderer:
 
         Depth is always produced; ``rgb`` and ``semantic`` can be skipped when not needed.
         """
-        rays = self.rays(positions, yaws)
+        rays = self._rays = world_rays(self.camera, positions, yaws, self._offsets, out=self._rays)
         n = rays.shape[0]
         t, prim, bary = self.caster.cast_raw(rays.reshape(-1, 6))
         t, prim, bary = t.reshape(-1), prim.reshape(-1), bary.reshape(-1, 2)
@@ -67,7 +71,7 @@ class Renderer:
         instance = np.empty(count if semantic else 1, np.int32)
         category = np.empty(count if semantic else 1, np.int32)
         a = self._atlas
-        shade(t, prim, bary, self._corner_uv, self._corner_color, self._face_material, a.data, a.offset, a.width,
+        shade(t, prim, bary, self._corner_uv, self._corner_color, self._face_material, self._plain, a.data, a.offset, a.width,
               a.height, self._face_instance, self._face_category, np.float32(self.camera.max_depth), rgb,
               semantic, colour, depth, instance, category)
         h, w = self.camera.height, self.camera.width

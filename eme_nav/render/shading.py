@@ -1,28 +1,24 @@
 """Turn ray hits into pixels: z-depth, textured colour, instance and category ids.
 
-One compiled pass over the hits (numba, parallel): the equivalent numpy gathers cost
+One compiled pass over the hits (numba): the equivalent numpy gathers cost
 about 2.5x the ray cast itself (FIELD_NOTES §7), which would make shading the bottleneck.
 """
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from eme_nav.scene.accel import INVALID_ID
 from eme_nav.scene.mesh import Scene
 
 
 class TextureAtlas:
-    """All of a scene's textures in one flat buffer, addressed by per-texture offset and size.
+    """All of a scene's textures in one flat buffer, addressed by per-texture offset and size
+    (the loader has already shrunk them, ``LoadConfig.texture_max_size``)."""
 
-    Textures are shrunk (area filter) to at most ``max_size`` texels a side: a 128 px view
-    samples a 4k texture so sparsely that the extra texels only add cache misses and aliasing.
-    """
-
-    def __init__(self, scene: Scene, max_size: int = 512):
-        textures = [_shrink(m.texture, max_size) for m in scene.materials]
+    def __init__(self, scene: Scene):
+        textures = [m.texture for m in scene.materials]
         sizes = np.array([t.shape[:2] for t in textures], np.int64).reshape(-1, 2)
         self.height = sizes[:, 0].copy()
         self.width = sizes[:, 1].copy()
@@ -30,20 +26,19 @@ class TextureAtlas:
         self.data = np.concatenate([t.reshape(-1) for t in textures]) if textures else np.zeros(1, np.uint8)
 
 
-def _shrink(texture: np.ndarray, max_size: int) -> np.ndarray:
-    h, w = texture.shape[:2]
-    factor = max(h, w) / max_size
-    if factor <= 1:
-        return texture
-    size = (max(1, round(w / factor)), max(1, round(h / factor)))
-    return np.ascontiguousarray(cv2.resize(texture, size, interpolation=cv2.INTER_AREA))
-
-
-@njit(parallel=True, cache=True, fastmath=True)
-def shade(t, prim, bary, corner_uv, corner_color, face_material, tex_data, tex_offset, tex_w, tex_h,
+@njit(cache=True, fastmath=True)
+def shade(t, prim, bary, corner_uv, corner_color, face_material, plain, tex_data, tex_offset, tex_w, tex_h,
           face_instance, face_category, max_depth, want_rgb, want_semantic, rgb, depth, instance, category):  # pragma: no cover - compiled
+    """One serial pass over the hits.
+
+    Serial on purpose: Embree's own thread pool does the parallel part (the cast); OpenMP
+    threads spinning after this loop fight it for the cores (on 2 cores, two threads here
+    made a whole render slower than one). ``plain[f]`` marks faces whose corner colours are
+    all equal (textured: all white), which skip the colour interpolation.
+    """
     invalid = np.uint32(INVALID_ID)
-    for i in prange(t.shape[0]):
+    one = np.float32(1.0)
+    for i in range(t.shape[0]):
         f = prim[i]
         if f == invalid:
             depth[i] = 0.0
@@ -63,29 +58,36 @@ def shade(t, prim, bary, corner_uv, corner_color, face_material, tex_data, tex_o
             continue
         b1 = bary[i, 0]
         b2 = bary[i, 1]
-        b0 = 1.0 - b1 - b2
+        b0 = one - b1 - b2
         m = face_material[f]
-        tr = 255.0
-        tg = 255.0
-        tb = 255.0
         if m >= 0:
             u = b0 * corner_uv[f, 0, 0] + b1 * corner_uv[f, 1, 0] + b2 * corner_uv[f, 2, 0]
-            v = b0 * corner_uv[f, 0, 1] + b1 * corner_uv[f, 1, 1] + b2 * corner_uv[f, 2, 1]
+            v = one - (b0 * corner_uv[f, 0, 1] + b1 * corner_uv[f, 1, 1] + b2 * corner_uv[f, 2, 1])
             w = tex_w[m]
             h = tex_h[m]
-            col = int(np.floor((u - np.floor(u)) * w))
-            row = int(np.floor((1.0 - v - np.floor(1.0 - v)) * h))
-            if col >= w:
-                col = w - 1
-            if row >= h:
-                row = h - 1
+            col = min(int((u - np.floor(u)) * w), w - 1)  # nearest texel, wrapping; glTF rows run down
+            row = min(int((v - np.floor(v)) * h), h - 1)
             k = tex_offset[m] + (row * w + col) * 3
-            tr = tex_data[k]
-            tg = tex_data[k + 1]
-            tb = tex_data[k + 2]
-        r = (b0 * corner_color[f, 0, 0] + b1 * corner_color[f, 1, 0] + b2 * corner_color[f, 2, 0]) * tr / 255.0
-        g = (b0 * corner_color[f, 0, 1] + b1 * corner_color[f, 1, 1] + b2 * corner_color[f, 2, 1]) * tg / 255.0
-        b = (b0 * corner_color[f, 0, 2] + b1 * corner_color[f, 1, 2] + b2 * corner_color[f, 2, 2]) * tb / 255.0
+            if plain[f]:
+                rgb[i, 0] = tex_data[k]
+                rgb[i, 1] = tex_data[k + 1]
+                rgb[i, 2] = tex_data[k + 2]
+                continue
+            tr = np.float32(tex_data[k]) / np.float32(255.0)
+            tg = np.float32(tex_data[k + 1]) / np.float32(255.0)
+            tb = np.float32(tex_data[k + 2]) / np.float32(255.0)
+        elif plain[f]:
+            rgb[i, 0] = corner_color[f, 0, 0]
+            rgb[i, 1] = corner_color[f, 0, 1]
+            rgb[i, 2] = corner_color[f, 0, 2]
+            continue
+        else:
+            tr = one
+            tg = one
+            tb = one
+        r = (b0 * corner_color[f, 0, 0] + b1 * corner_color[f, 1, 0] + b2 * corner_color[f, 2, 0]) * tr
+        g = (b0 * corner_color[f, 0, 1] + b1 * corner_color[f, 1, 1] + b2 * corner_color[f, 2, 1]) * tg
+        b = (b0 * corner_color[f, 0, 2] + b1 * corner_color[f, 1, 2] + b2 * corner_color[f, 2, 2]) * tb
         rgb[i, 0] = min(max(r + 0.5, 0.0), 255.0)
         rgb[i, 1] = min(max(g + 0.5, 0.0), 255.0)
         rgb[i, 2] = min(max(b + 0.5, 0.0), 255.0)

@@ -6,6 +6,8 @@ trimesh gets a chance to fail with an unrelated ``IndexError`` deep inside a par
 
 from __future__ import annotations
 
+import ctypes
+import gc
 import json
 import re
 import struct
@@ -15,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
+from PIL import Image
 
 from eme_nav.errors import ConfigError, SceneError
 from eme_nav.scene.mesh import Material, Scene
@@ -35,11 +38,15 @@ class LoadConfig:
         unit_scale: ``"auto"`` (detect millimetres/centimetres from the storey height) or a
             factor that turns file units into metres (``0.001`` for millimetres).
         semantics: read ``{id}_semantic.ply`` and ``{id}.house`` when they sit beside the mesh.
+        texture_max_size: textures are shrunk (area filter) to at most this many texels a side.
+            A 128 px view samples a 4k texture so sparsely that the extra texels only cost
+            memory (hundreds of MB for a textured house) and cache misses.
     """
 
     up_axis: str = "auto"
     unit_scale: str | float = "auto"
     semantics: bool = True
+    texture_max_size: int = 512
 
     def __post_init__(self) -> None:
         if self.up_axis not in ("auto", "z", "y"):
@@ -51,6 +58,8 @@ class LoadConfig:
                 raise ConfigError(f"unit_scale must be 'auto' or a positive number, got {self.unit_scale!r}") from None
             if not np.isfinite(scale) or scale <= 0:
                 raise ConfigError(f"unit_scale must be 'auto' or a positive number, got {self.unit_scale!r}")
+        if not isinstance(self.texture_max_size, int) or self.texture_max_size < 1:
+            raise ConfigError(f"texture_max_size must be a positive integer, got {self.texture_max_size!r}")
 
 
 def resolve_mesh_path(path: str | Path) -> Path:
@@ -85,7 +94,7 @@ def load_scene(path: str | Path, config: LoadConfig = LoadConfig()) -> Scene:
     notes: list[str] = []
     loaded = _trimesh_load(mesh_path)
     parts = _flatten(loaded, mesh_path)
-    vertices, faces, corner_uv, corner_color, face_material, materials, face_node, node_names = _merge(parts, mesh_path, notes)
+    vertices, faces, corner_uv, corner_color, face_material, materials, face_node, node_names = _merge(parts, mesh_path, notes, config.texture_max_size)
     if not np.isfinite(vertices).all():
         bad = int((~np.isfinite(vertices)).any(1).sum())
         raise SceneError(f"{mesh_path} has {bad} vertices with NaN or infinite coordinates: repair the mesh (e.g. in Blender) and export it again")
@@ -112,6 +121,20 @@ def load_scene(path: str | Path, config: LoadConfig = LoadConfig()) -> Scene:
     if not (config.semantics and _attach_mp3d_semantics(scene, rotation, scale)):
         _node_semantics(scene, node_names)
     return scene
+
+
+def release_freed_memory() -> None:
+    """Hand memory freed since loading back to the OS (glibc only).
+
+    trimesh decodes every texture at full size; after they are shrunk, glibc keeps the freed
+    pages: ~330 MB of resident memory for aws_small_house that no array uses any more.
+    trimesh's objects hold reference cycles, so they are collected first.
+    """
+    gc.collect()
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
 
 
 # ----------------------------------------------------------------------------- file checks
@@ -237,7 +260,7 @@ def _flatten(loaded, path: Path) -> list[_Part]:
     return parts
 
 
-def _merge(parts: list[_Part], path: Path, notes: list[str]):
+def _merge(parts: list[_Part], path: Path, notes: list[str], max_texture: int):
     verts, faces, uvs, colors, mats, nodes = [], [], [], [], [], []
     materials: list[Material] = []
     texture_index: dict[int, int] = {}
@@ -246,7 +269,7 @@ def _merge(parts: list[_Part], path: Path, notes: list[str]):
     for part in parts:
         node_id = node_ids.setdefault(part.name, len(node_ids))
         f = part.faces.astype(np.int64)
-        uv, color, material = _part_colours(part, path, materials, texture_index, notes)
+        uv, color, material = _part_colours(part, path, materials, texture_index, notes, max_texture)
         verts.append(part.vertices)
         faces.append(f + offset)
         uvs.append(uv)
@@ -266,7 +289,8 @@ def _merge(parts: list[_Part], path: Path, notes: list[str]):
     )
 
 
-def _part_colours(part: _Part, path: Path, materials: list[Material], texture_index: dict[int, int], notes: list[str]):
+def _part_colours(part: _Part, path: Path, materials: list[Material], texture_index: dict[int, int], notes: list[str],
+                  max_texture: int):
     """Per-corner UVs and colours of one part, and its texture's index (-1 for none)."""
     n = len(part.faces)
     corner_uv = np.zeros((n, 3, 2), np.float32)
@@ -292,7 +316,7 @@ def _part_colours(part: _Part, path: Path, materials: list[Material], texture_in
     key = id(image)
     if key not in texture_index:
         texture_index[key] = len(materials)
-        materials.append(Material(name=getattr(material, "name", None) or part.name, texture=_to_rgb(image)))
+        materials.append(Material(name=getattr(material, "name", None) or part.name, texture=_to_rgb(image, max_texture)))
     corner_uv = np.asarray(visual.uv, np.float32)[part.faces]
     return corner_uv, rgb, texture_index[key]
 
@@ -314,8 +338,12 @@ def _material_image_and_colour(material):
     return image, np.asarray(colour, np.uint8)
 
 
-def _to_rgb(image) -> np.ndarray:
-    return np.ascontiguousarray(np.asarray(image.convert("RGB"), np.uint8))
+def _to_rgb(image, max_size: int) -> np.ndarray:
+    image = image.convert("RGB")
+    if max(image.size) > max_size:
+        factor = max(image.size) / max_size
+        image = image.resize((max(1, round(image.width / factor)), max(1, round(image.height / factor))), Image.Resampling.BOX)
+    return np.ascontiguousarray(np.asarray(image, np.uint8))
 
 
 # ----------------------------------------------------------------------------- axes and units

@@ -16,7 +16,7 @@ from eme_nav.errors import ConfigError, NavigationError
 from eme_nav.render.camera import CameraConfig
 from eme_nav.render.renderer import Renderer, Views
 from eme_nav.scene.accel import RayCaster
-from eme_nav.scene.load import LoadConfig, load_scene
+from eme_nav.scene.load import LoadConfig, load_scene, release_freed_memory
 from eme_nav.scene.mesh import Scene
 from eme_nav.scene.navmap import NavConfig, NavMap, build_navmap
 from eme_nav.sim.agent import ActionConfig, AgentState, Mover, StepResult
@@ -61,6 +61,7 @@ class World:
         self.refresh_tv(np.random.default_rng(0))
         self.mover = Mover(self.navmap, caster, config.actions)
         self.frame = GridFrame.from_navmap(self.navmap)
+        release_freed_memory()
 
     @classmethod
     def load(cls, path: str | Path, config: SimConfig = SimConfig()) -> "World":

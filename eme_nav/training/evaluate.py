@@ -63,6 +63,7 @@ class Episode:
     explorable_m2: float
     steps: int
     collisions: int
+    curve: list[float]  # coverage after each step (index 0: after the first view)
 
 
 def make_agent(checkpoint: str | Path | None, agent: str | None):
@@ -94,12 +95,16 @@ def evaluate(agent, scenes, episodes: int, seed: int, env_config: EnvConfig, out
         env = ExploreVectorEnv(episodes, scene, env_config, autoreset=False)
         obs, info = env.reset(seed=seed + k)
         agent.reset(env, seed + k)
+        curves = [info["coverage"]]
         for _ in range(env_config.max_steps):
             obs, _, _, _, info = env.step(agent.act(obs, info))
+            curves.append(info["coverage"])
             bar.update()
+        curves = np.stack(curves, 1)
         for i, a in enumerate(env.core.sim.agents):
             episodes_out.append(Episode(str(scene), i, float(info["coverage"][i]), float(info["explored_m2"][i]),
-                                        float(info["explorable_m2"][i]), a.steps, a.collisions))
+                                        float(info["explorable_m2"][i]), a.steps, a.collisions,
+                                        [round(float(c), 4) for c in curves[i]]))
             if out is not None:
                 nav = env.core.sim.worlds[a.world].navmap
                 image = topdown_image(nav, a.state.storey, a.coverage.explored(0), np.array(a.path), nav.explorable_mask(a.start))

@@ -1,0 +1,37 @@
+"""Plots people look at: coverage over an episode, coverage over training (matplotlib, PNG)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only, no display needed
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def plot_curves(curves: dict[str, np.ndarray], out: str | Path, xlabel: str, ylabel: str, title: str,
+                x: dict[str, np.ndarray] | None = None) -> Path:
+    """One line per label; a 2-D array is (runs, points) and is drawn as mean ± std shading."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=110)
+    for label, values in curves.items():
+        values = np.atleast_2d(np.asarray(values, float))
+        xs = np.arange(values.shape[1]) if x is None else np.asarray(x[label])
+        mean, std = np.nanmean(values, 0), np.nanstd(values, 0)
+        (line,) = ax.plot(xs, mean, label=label, lw=1.8)
+        if values.shape[0] > 1:
+            ax.fill_between(xs, mean - std, mean + std, color=line.get_color(), alpha=0.2, lw=0)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    tmp = out.with_name(out.name + ".tmp.png")
+    fig.savefig(tmp)
+    plt.close(fig)
+    tmp.replace(out)
+    return out
