@@ -182,14 +182,15 @@ def bench_train(scenes: str = "train", envs: int = 8, resolution: int = 64, upda
     config = TrainConfig(scenes=scenes, num_envs=envs, resolution=resolution, seed=seed)
     per_update = envs * config.ppo.num_steps
     vec = ExploreVectorEnv(envs, scenes, config.env_config())
+    vec.core.preload()  # as training does
     vec.reset(seed=seed)
-    actions = np.random.default_rng(seed).integers(0, 3, (per_update // envs, envs))
-    for _ in range(rounds):
+    actions = np.random.default_rng(seed).integers(0, 3, (updates * per_update // envs, envs))
+    for _ in range(rounds):  # as many steps as a run's timed updates, episode resets included
         t = time.perf_counter()
         for a in actions:
             vec.step(a)
         seconds["env_only"] += time.perf_counter() - t
-        steps["env_only"] += per_update
+        steps["env_only"] += updates * per_update
         for bonus in bonuses:
             with tempfile.TemporaryDirectory() as tmp:
                 cfg = replace(config, bonus=bonus, total_steps=(updates + 1) * per_update)

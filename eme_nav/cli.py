@@ -163,7 +163,9 @@ def cmd_train(args) -> int:
     config = TrainConfig(scenes=args.scenes, bonus=args.bonus, total_steps=args.steps, num_envs=args.envs, seed=args.seed,
                          resolution=args.resolution, semantic=args.semantic, recurrent=args.recurrent, reward=args.reward,
                          checkpoint_every=args.checkpoint_every, max_scale=args.max_scale, bonus_coef=args.bonus_coef,
-                         episode_steps=args.episode_steps, ppo=PPOConfig(num_steps=args.rollout_steps))
+                         episode_steps=args.episode_steps,
+                         ppo=PPOConfig(num_steps=args.rollout_steps, lr=args.lr, entropy_coef=args.entropy_coef,
+                                       epochs=args.epochs, num_minibatches=args.minibatches, clip=args.clip))
     ckpt = train(config, args.out, resume=args.resume, progress=not args.quiet)
     print(f"wrote {ckpt}, {Path(args.out) / 'metrics.csv'}, {Path(args.out) / 'config.json'}, TensorBoard logs in {Path(args.out) / 'tb'}")
     return 0
@@ -235,6 +237,8 @@ def cmd_generate(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from eme_nav.rl.ppo import PPOConfig
+
     parser = argparse.ArgumentParser(prog="eme-nav", description="GPU-free Habitat-style exploration simulator")
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -289,6 +293,12 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--checkpoint-every", type=int, default=10, help="updates between checkpoints")
     tr.add_argument("--episode-steps", type=int, default=500, help="episode length")
     tr.add_argument("--rollout-steps", type=int, default=128, help="PPO rollout length per env")
+    defaults = PPOConfig()
+    tr.add_argument("--lr", type=float, default=defaults.lr, help="Adam learning rate (paper: 7e-5)")
+    tr.add_argument("--entropy-coef", type=float, default=defaults.entropy_coef, help="entropy bonus (paper: 5e-5)")
+    tr.add_argument("--epochs", type=int, default=defaults.epochs, help="PPO epochs per rollout (paper: 2)")
+    tr.add_argument("--minibatches", type=int, default=defaults.num_minibatches, help="minibatches per epoch (paper: 16)")
+    tr.add_argument("--clip", type=float, default=defaults.clip, help="PPO clip, decayed linearly (paper: 0.2)")
     tr.add_argument("--resume", action="store_true", help="continue from OUT/ckpt.pt with the same settings")
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
     tr.add_argument("--out", required=True)

@@ -81,6 +81,11 @@ class ExploreCore:
             self._world_list.append(World.load(self.scene_paths[scene], self.config.sim))
         return self._worlds[scene]
 
+    def preload(self) -> None:
+        """Load every scene now, so that no episode reset stalls on loading one later."""
+        for scene in range(len(self.scene_paths)):
+            self.world_index(scene)
+
     def ensure_sim(self, seed: int | None) -> Simulator:
         if self.sim is None:
             self.sim = Simulator(self._world_list, self.num_agents, self.config.sim, seed=seed)

@@ -53,6 +53,8 @@ class TrainConfig:
         max_scale: EME's M.
         episode_steps: episode length (Habitat's 500).
         checkpoint_every: updates between checkpoints (one is always written at the end).
+        preload_scenes: load every training scene before the first rollout (no stalls later;
+            turn off for splits too large to hold in memory at once).
         ppo: PPO settings (the paper's Habitat table by default).
     """
 
@@ -70,6 +72,7 @@ class TrainConfig:
     max_scale: float = 30.0
     episode_steps: int = 500
     checkpoint_every: int = 10
+    preload_scenes: bool = True
     ppo: PPOConfig = field(default_factory=PPOConfig)
 
     def __post_init__(self) -> None:
@@ -243,6 +246,8 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
 
     ppo = config.ppo
     envs = ExploreVectorEnv(config.num_envs, config.scenes, config.env_config())
+    if config.preload_scenes:
+        envs.core.preload()
     num_actions = int(envs.single_action_space.n)
     policy = build_policy(config, num_actions)
     optimizer = torch.optim.Adam(policy.parameters(), lr=ppo.lr, eps=ppo.eps)
