@@ -14,21 +14,9 @@ from eme_nav.errors import ActionError, ConfigError, NavigationError
 from eme_nav.scene.accel import RayCaster
 from eme_nav.scene.navmap import NavMap, build_navmap
 from eme_nav.sim.agent import ACTIONS, ActionConfig, AgentState, Mover, action_id, action_name
+from meshes import box, room
 
 AWS = Path(__file__).resolve().parents[2] / "shared" / "scenes" / "aws_small_house" / "aws_small_house_collision.glb"
-
-
-def box(lo, hi) -> trimesh.Trimesh:
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    return trimesh.creation.box(extents=hi - lo, transform=trimesh.transformations.translation_matrix((lo + hi) / 2))
-
-
-def room(x0: float, y0: float, x1: float, y1: float, t: float = 0.1, h: float = 2.5) -> list[trimesh.Trimesh]:
-    return [
-        box((x0 - t, y0 - t, -0.2), (x1 + t, y1 + t, 0)),
-        box((x0 - t, y0 - t, 0), (x0, y1 + t, h)), box((x1, y0 - t, 0), (x1 + t, y1 + t, h)),
-        box((x0, y0 - t, 0), (x1, y0, h)), box((x0, y1, 0), (x1, y1 + t, h)),
-    ]
 
 
 @lru_cache(maxsize=None)

@@ -11,28 +11,13 @@ import trimesh
 from eme_nav.errors import ConfigError, NavigationError
 from eme_nav.scene.accel import RayCaster
 from eme_nav.scene.navmap import NavConfig, NavMap, build_navmap
+from meshes import box, room
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 AWS = SHARED / "scenes" / "aws_small_house" / "aws_small_house_collision.glb"
 WILLOW = SHARED / "scenes" / "willowgarage" / "willowgarage.glb"
 CFG = NavConfig()
 R, CELL = CFG.agent_radius, CFG.cell_size
-
-
-def box(lo, hi) -> trimesh.Trimesh:
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    return trimesh.creation.box(extents=hi - lo, transform=trimesh.transformations.translation_matrix((lo + hi) / 2))
-
-
-def room(x0: float, y0: float, x1: float, y1: float, z: float = 0.0, t: float = 0.1, h: float = 2.5) -> list[trimesh.Trimesh]:
-    """Floor slab with its top at ``z`` and four walls of thickness ``t``; inner floor [x0,x1]x[y0,y1]."""
-    return [
-        box((x0 - t, y0 - t, z - 0.2), (x1 + t, y1 + t, z)),
-        box((x0 - t, y0 - t, z), (x0, y1 + t, z + h)),
-        box((x1, y0 - t, z), (x1 + t, y1 + t, z + h)),
-        box((x0, y0 - t, z), (x1, y0, z + h)),
-        box((x0, y1, z), (x1, y1 + t, z + h)),
-    ]
 
 
 def build(parts: list[trimesh.Trimesh], config: NavConfig = CFG) -> NavMap:
