@@ -73,6 +73,7 @@ class ExploreCore:
         self.num_agents = num_agents
         self._actions = action_space(config)
         self.steps = np.zeros(num_agents, np.int64)
+        self.noise_seed: int | None = None  # set from the first reset(seed=...)
 
     def world_index(self, scene: int) -> int:
         """Load scene ``scene`` on first use; worlds are shared by all agents."""
@@ -86,10 +87,6 @@ class ExploreCore:
         for scene in range(len(self.scene_paths)):
             self.world_index(scene)
 
-    def ensure_sim(self, seed: int | None) -> Simulator:
-        if self.sim is None:
-            self.sim = Simulator(self._world_list, self.num_agents, self.config.sim, seed=seed)
-        return self.sim
 
     def reset_agent(self, i: int, rng: np.random.Generator, options: dict | None) -> None:
         options = options or {}
@@ -102,8 +99,9 @@ class ExploreCore:
                 raise ConfigError(f"reset option scene={scene!r} is not one of this env's scenes")
             scene = matches[0]
         world = self.world_index(int(scene))
-        sim = self.ensure_sim(int(rng.integers(2**31)))
-        sim.reset_agent(i, world, rng, options.get("position"), options.get("yaw"))
+        if self.sim is None:  # shares the (growing) world list; its Noisy-TV noise follows the first seed given
+            self.sim = Simulator(self._world_list, self.num_agents, self.config.sim, seed=self.noise_seed)
+        self.sim.reset_agent(i, world, rng, options.get("position"), options.get("yaw"))
         self.steps[i] = 0
 
     def observe(self, agents: np.ndarray | None = None) -> Views:

@@ -34,6 +34,8 @@ class ExploreEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
+        if seed is not None and self.core.noise_seed is None:
+            self.core.noise_seed = seed
         self.core.reset_agent(0, self.np_random, options)
         views = self.core.observe()
         self._last_rgb = views.rgb[0]

@@ -40,6 +40,8 @@ class ExploreVectorEnv(VectorEnv):
         self._rngs: list[np.random.Generator] = []
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None):
+        if seed is not None and self.core.noise_seed is None:
+            self.core.noise_seed = int(np.asarray(seed).reshape(-1)[0])
         if seed is None or isinstance(seed, (int, np.integer)):
             seeds = np.random.SeedSequence(seed).spawn(self.num_envs)
             self._rngs = [np.random.default_rng(s) for s in seeds]
