@@ -29,6 +29,27 @@ def plot_curves(curves: dict[str, np.ndarray], out: str | Path, xlabel: str, yla
     ax.set_title(title)
     ax.grid(alpha=0.3)
     ax.legend()
+    return _save(fig, out)
+
+
+def plot_bars(values: dict[str, tuple[float, float]], out: str | Path, ylabel: str, title: str) -> Path:
+    """Bars of mean ± std, one per label, in the given order."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=110)
+    labels = list(values)
+    means = [values[k][0] for k in labels]
+    stds = [values[k][1] for k in labels]
+    ax.bar(range(len(labels)), means, yerr=stds, capsize=4, color=plt.cm.tab10(np.arange(len(labels)) % 10))
+    ax.set_xticks(range(len(labels)), labels, rotation=20, ha="right")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(axis="y", alpha=0.3)
+    return _save(fig, out)
+
+
+def _save(fig, out: Path) -> Path:
+    """Write the figure atomically (temporary file, then rename) and free it."""
     fig.tight_layout()
     tmp = out.with_name(out.name + ".tmp.png")
     fig.savefig(tmp)
