@@ -1,0 +1,72 @@
+"""Mean bonus of a trained run's bonus per action taken, on random-action rollouts in given scenes.
+
+    python tools/bonus_by_action.py --checkpoint runs/eme/ckpt.pt --scenes test --steps 128
+
+Shows what a bonus pays for: e.g. whether turning on the spot earns more than walking.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+import torch
+
+from eme_nav.bonus.registry import make_bonus
+from eme_nav.env.vector import ExploreVectorEnv
+from eme_nav.rl.storage import RolloutStorage
+from eme_nav.sim.agent import ACTIONS
+from eme_nav.training.train import Rollout, TrainConfig
+
+
+class _Uniform(torch.nn.Module):
+    """A policy stand-in with uniform logits and zero values, so the rollout's actions are random."""
+
+    recurrent = False
+    hidden_size = 0
+
+    def __init__(self, num_actions: int):
+        super().__init__()
+        self.num_actions = num_actions
+
+    def initial_hidden(self, n: int) -> torch.Tensor:
+        return torch.zeros(n, 0)
+
+    def forward(self, x, hidden, start):
+        return torch.zeros(len(x), self.num_actions), torch.zeros(len(x)), hidden
+
+    def act(self, x, hidden, start, generator=None):
+        action = torch.randint(0, self.num_actions, (len(x),), generator=generator)
+        return action, torch.zeros(len(x)), torch.zeros(len(x)), torch.zeros(len(x), self.num_actions), hidden
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--checkpoint", required=True)
+    parser.add_argument("--scenes", default="test")
+    parser.add_argument("--steps", type=int, default=128)
+    parser.add_argument("--envs", type=int, default=8)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    state = torch.load(args.checkpoint, weights_only=False)
+    config = TrainConfig.from_json(state["config"])
+    enc, res, num_actions = config.encoder_config(), config.resolution, int(state["num_actions"])
+    bonus = make_bonus(config.bonus, enc.channels, res, res, num_actions, args.envs, max_scale=config.max_scale)
+    bonus.load_state_dict(state["bonus"])
+    envs = ExploreVectorEnv(args.envs, args.scenes, config.env_config())
+    policy = _Uniform(num_actions)
+    storage = RolloutStorage(args.steps, args.envs, (enc.channels, res, res), num_actions)
+    Rollout(envs, enc, args.seed, policy.initial_hidden(args.envs)).collect(policy, storage, torch.Generator().manual_seed(args.seed))
+    b = bonus.compute(storage.transitions()).numpy()
+    actions = storage.actions.numpy()
+    names = {v: k for k, v in ACTIONS.items()}
+    print(f"{config.bonus} bonus of {args.checkpoint}, {b.size} random-action transitions in {args.scenes}")
+    for a in range(num_actions):
+        sel = b[actions == a]
+        print(f"  {names[a]:<13} mean {sel.mean():.4f}  median {np.median(sel):.4f}  (n={sel.size})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
