@@ -219,3 +219,25 @@ def test_real_house_vector_env_runs():
         assert (info["coverage"] >= cov - 1e-12).all()
         cov = info["coverage"].copy()
     assert (cov > 0).all() and (cov <= 1).all()
+
+
+def test_agents_in_different_scenes_share_one_cast_and_see_their_own_scene():
+    scenes = ["scenes/test/test_001", "scenes/test/test_004"]
+    vec = ExploreVectorEnv(2, scenes, small(semantic=True, sim={"noisy_tv": True}))
+    vec.reset(seed=0)
+    rng = np.random.default_rng(0)
+    for i in range(2):
+        vec.core.reset_agent(i, rng, {"scene": i})
+    sim = vec.core.sim
+    casts = []
+    for w in sim.worlds:  # count the ray casts of one step
+        original = w.caster.cast_raw
+        w.caster.cast_raw = lambda rays, original=original: casts.append("world") or original(rays)
+    obs, *_ = vec.step(np.array([1, 2]))
+    assert casts == [] and sim._combined is not None  # one cast, through the combined scene
+    for i in range(2):
+        a = sim.agents[i]
+        own = sim.worlds[a.world].renderer.render(a.state.position[None], np.array([a.state.yaw_deg]))
+        assert np.abs(own.depth[0] - obs["depth"][i, ..., 0]).max() < 1e-3
+        assert (own.instance[0] == obs["semantic"][i, ..., 0]).mean() > 0.99
+        assert (own.rgb[0] == obs["rgb"][i]).all(-1).mean() > 0.99  # the screens show the same noise too

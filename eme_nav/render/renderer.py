@@ -49,6 +49,13 @@ class Renderer:
         start = int(a.offset[material])
         a.data[start : start + size] = np.asarray(image, np.uint8).reshape(-1)[:size]
 
+    def texture(self, material: int) -> np.ndarray:
+        """A copy of texture ``material`` as it is now (H, W, 3)."""
+        a = self._atlas
+        h, w = self.texture_shape(material)
+        start = int(a.offset[material])
+        return a.data[start : start + h * w * 3].reshape(h, w, 3).copy()
+
     def texture_shape(self, material: int) -> tuple[int, int]:
         return int(self._atlas.height[material]), int(self._atlas.width[material])
 

@@ -81,3 +81,34 @@ class Scene:
         for inst, cat in self.instance_category.items():
             lut[inst] = cat
         return lut[self.face_instance]  # index -1 reads the trailing -1
+
+
+def combine_scenes(scenes: list[Scene], gap: float = 20.0) -> tuple[Scene, np.ndarray, np.ndarray]:
+    """Several scenes side by side along +x in one scene, so one ray cast can serve agents in all.
+
+    Returns the combined scene, each scene's ``(3,)`` translation, and each scene's offset into
+    the combined material list. Faces keep their own category ids (precomputed per face, since
+    instance ids of different scenes collide).
+    """
+    shifts, materials, x = [], [], 0.0
+    for s in scenes:
+        lo, hi = s.bounds
+        shifts.append(np.array([x - lo[0], 0.0, 0.0]))
+        x += float(hi[0] - lo[0]) + gap
+    counts = np.cumsum([0] + [len(s.vertices) for s in scenes])
+    mat_offsets = np.cumsum([0] + [len(s.materials) for s in scenes])
+    for s in scenes:
+        materials += s.materials
+    combined = Scene(
+        path=Path("+".join(s.path.name for s in scenes)),
+        vertices=np.concatenate([s.vertices + t for s, t in zip(scenes, shifts)]).astype(np.float32),
+        faces=np.concatenate([s.faces + c for s, c in zip(scenes, counts)]).astype(np.int32),
+        corner_uv=np.concatenate([s.corner_uv for s in scenes]),
+        corner_color=np.concatenate([s.corner_color for s in scenes]),
+        face_material=np.concatenate([np.where(s.face_material >= 0, s.face_material + m, -1)
+                                      for s, m in zip(scenes, mat_offsets)]).astype(np.int32),
+        materials=materials,
+        face_instance=np.concatenate([s.face_instance for s in scenes]),
+    )
+    combined.face_category = np.concatenate([s.face_category for s in scenes])  # overrides the cached property
+    return combined, np.stack(shifts), mat_offsets[:-1]

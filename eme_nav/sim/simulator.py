@@ -17,7 +17,7 @@ from eme_nav.render.camera import CameraConfig
 from eme_nav.render.renderer import Renderer, Views
 from eme_nav.scene.accel import RayCaster
 from eme_nav.scene.load import LoadConfig, load_scene, release_freed_memory
-from eme_nav.scene.mesh import Scene
+from eme_nav.scene.mesh import Scene, combine_scenes
 from eme_nav.scene.navmap import NavConfig, NavMap, build_navmap
 from eme_nav.sim.agent import ActionConfig, AgentState, Mover, StepResult
 from eme_nav.sim.coverage import CoverageConfig, CoverageTracker, GridFrame
@@ -67,11 +67,14 @@ class World:
     def load(cls, path: str | Path, config: SimConfig = SimConfig()) -> "World":
         return cls(load_scene(path, config.load), config)
 
-    def refresh_tv(self, rng: np.random.Generator) -> None:
-        """New noise on the screen: called once per simulator step."""
-        if self.tv_texture is not None:
-            h, w = self.renderer.texture_shape(self.tv_texture)
-            self.renderer.set_texture(self.tv_texture, rng.integers(0, 256, (h, w, 3), dtype=np.uint8))
+    def refresh_tv(self, rng: np.random.Generator) -> np.ndarray | None:
+        """New noise on the screen (called once per simulator step); returns it, or None without a screen."""
+        if self.tv_texture is None:
+            return None
+        h, w = self.renderer.texture_shape(self.tv_texture)
+        noise = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+        self.renderer.set_texture(self.tv_texture, noise)
+        return noise
 
 
 @dataclass
@@ -88,7 +91,12 @@ class Agent:
 
 
 class Simulator:
-    """N agents over a list of worlds; one batched render per world per step."""
+    """N agents over a list of worlds; every step renders all of them in one ray cast.
+
+    With agents in several worlds, the worlds are placed side by side in one combined scene
+    (its own Embree structure and renderer, rebuilt when a world is added), and each agent's
+    camera is shifted by its world's offset; one world renders through its own renderer.
+    """
 
     def __init__(self, worlds: list[World], num_agents: int, config: SimConfig = SimConfig(), seed: int | None = None):
         if not worlds:
@@ -100,6 +108,17 @@ class Simulator:
         self.num_agents = num_agents
         self.agents: list[Agent | None] = [None] * num_agents
         self._tv_rng = np.random.default_rng(seed)
+        self._combined: tuple[int, Renderer, np.ndarray, np.ndarray] | None = None  # worlds, renderer, shifts, materials
+
+    def _combined_renderer(self) -> tuple[Renderer, np.ndarray, np.ndarray]:
+        if self._combined is None or self._combined[0] != len(self.worlds):
+            scene, shifts, materials = combine_scenes([w.scene for w in self.worlds])
+            renderer = Renderer(scene, RayCaster(scene.vertices, scene.faces), self.config.camera)
+            for w, world in enumerate(self.worlds):  # the screens' current noise
+                if world.tv_texture is not None:
+                    renderer.set_texture(int(materials[w]) + world.tv_texture, world.renderer.texture(world.tv_texture))
+            self._combined = (len(self.worlds), renderer, shifts, materials)
+        return self._combined[1:]
 
     def reset_agent(self, i: int, world: int, rng: np.random.Generator, position=None, yaw: float | None = None) -> Agent:
         """Start agent ``i``'s episode in ``world`` at ``position`` (sampled when None)."""
@@ -130,7 +149,9 @@ class Simulator:
         actions = np.asarray(actions).reshape(-1)
         results: list[StepResult | None] = [None] * self.num_agents
         for w, idx in self._groups().items():
-            self.worlds[w].refresh_tv(self._tv_rng)
+            noise = self.worlds[w].refresh_tv(self._tv_rng)
+            if noise is not None and self._combined is not None and w < self._combined[0]:
+                self._combined[1].set_texture(int(self._combined[3][w]) + self.worlds[w].tv_texture, noise)
             res = self.worlds[w].mover.step_batch([self.agents[i].state for i in idx], actions[idx])
             for i, r in zip(idx, res):
                 results[i] = r
@@ -146,9 +167,19 @@ class Simulator:
         Rows of agents not asked for are left uninitialised.
         """
         groups = self._groups(agents)
-        if len(groups) == 1 and agents is None:  # the common case: one scene, no copy
-            (world, idx), = groups.items()
-            return self._render(world, idx, rgb, semantic)
+        idx = np.concatenate(list(groups.values()))
+        pos = np.stack([self.agents[i].state.position for i in idx])
+        yaw = np.array([self.agents[i].state.yaw_deg for i in idx])
+        if len(groups) == 1:
+            views = self.worlds[next(iter(groups))].renderer.render(pos, yaw, rgb=rgb, semantic=semantic)
+        else:
+            renderer, shifts, _ = self._combined_renderer()
+            world = np.array([self.agents[i].world for i in idx])
+            views = renderer.render(pos + shifts[world], yaw, rgb=rgb, semantic=semantic)
+        for k, i in enumerate(idx):
+            self.agents[i].coverage.update(pos[k : k + 1], yaw[k : k + 1], views.depth[k : k + 1])
+        if agents is None and np.array_equal(idx, np.arange(self.num_agents)):
+            return views
         h, w = self.config.camera.height, self.config.camera.width
         n = self.num_agents
         out = Views(
@@ -157,22 +188,11 @@ class Simulator:
             instance=np.empty((n, h, w), np.int32) if semantic else None,
             category=np.empty((n, h, w), np.int32) if semantic else None,
         )
-        for world, idx in groups.items():
-            views = self._render(world, idx, rgb, semantic)
-            for name in ("rgb", "depth", "instance", "category"):
-                part = getattr(views, name)
-                if part is not None:
-                    getattr(out, name)[idx] = part
+        for name in ("rgb", "depth", "instance", "category"):
+            part = getattr(views, name)
+            if part is not None:
+                getattr(out, name)[idx] = part
         return out
-
-    def _render(self, world: int, idx: np.ndarray, rgb: bool, semantic: bool) -> Views:
-        """One ray cast for the agents ``idx`` of ``world``; their coverage is updated from it."""
-        pos = np.stack([self.agents[i].state.position for i in idx])
-        yaw = np.array([self.agents[i].state.yaw_deg for i in idx])
-        views = self.worlds[world].renderer.render(pos, yaw, rgb=rgb, semantic=semantic)
-        for k, i in enumerate(idx):
-            self.agents[i].coverage.update(pos[k : k + 1], yaw[k : k + 1], views.depth[k : k + 1])
-        return views
 
     def _groups(self, agents: np.ndarray | None = None) -> dict[int, np.ndarray]:
         """Agent indices per world, so each world renders its agents in one call."""
