@@ -288,7 +288,7 @@ def build_parser() -> argparse.ArgumentParser:
     reward.add_argument("--reward-free", dest="reward", action="store_const", const="none", help="no extrinsic reward (default)")
     reward.add_argument("--reward", dest="reward", choices=["none", "coverage"], help="coverage: new m² per step")
     tr.set_defaults(reward="none")
-    tr.add_argument("--bonus-coef", type=float, default=1.0)
+    tr.add_argument("--bonus-coef", type=float, default=None, help="weight of the normalised bonus (default: the method's own)")
     tr.add_argument("--max-scale", type=float, default=30.0, help="EME's M")
     tr.add_argument("--checkpoint-every", type=int, default=10, help="updates between checkpoints")
     tr.add_argument("--episode-steps", type=int, default=500, help="episode length")

@@ -52,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     state = torch.load(args.checkpoint, weights_only=False)
     config = TrainConfig.from_json(state["config"])
     enc, res, num_actions = config.encoder_config(), config.resolution, int(state["num_actions"])
-    bonus = make_bonus(config.bonus, enc.channels, res, res, num_actions, args.envs, max_scale=config.max_scale)
+    bonus = make_bonus(config.bonus, config.bonus_spec(num_actions, args.envs))
     bonus.load_state_dict(state["bonus"])
     envs = ExploreVectorEnv(args.envs, args.scenes, config.env_config())
     policy = _Uniform(num_actions)

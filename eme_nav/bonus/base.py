@@ -33,6 +33,12 @@ class Bonus(nn.Module):
     def update(self, batch: Transitions, policy: ActorCritic) -> dict[str, float]:
         raise NotImplementedError
 
+    def terms(self, batch: Transitions) -> dict[str, torch.Tensor]:
+        """The bonus of every transition and the factors it is the product of, each ``(T, N)``
+        under its own name (``"bonus"`` always present), for recordings and plots. It advances
+        episodic state exactly as ``compute`` does."""
+        return {"bonus": self.compute(batch)}
+
     def stats(self) -> dict[str, float]:
         """Statistics of the last ``compute`` (logged as ``bonus/...``)."""
         return {}

@@ -180,8 +180,12 @@ class EME(Bonus):
         mean = self.zeta_mean if torch.isfinite(self.zeta_mean) else zeta.mean()
         return torch.clamp(zeta / mean.clamp_min(1e-12), 1.0, self.config.max_scale), zeta
 
-    @torch.no_grad()
     def compute(self, batch: Transitions) -> torch.Tensor:
+        return self.terms(batch)["bonus"]
+
+    @torch.no_grad()
+    def terms(self, batch: Transitions) -> dict[str, torch.Tensor]:
+        """``bonus = d_E * scale`` per transition, with both factors."""
         t, n = batch.shape
         x, a = batch.flat("x"), batch.flat("actions")
         d = self._successive_distances(batch)
@@ -199,7 +203,7 @@ class EME(Bonus):
         bonus = d * factor
         self._stats.update(d_E=d.mean().item(), scale=factor.mean().item(), scale_max=factor.max().item(),
                            bonus=bonus.mean().item())
-        return bonus.view(t, n)
+        return {"bonus": bonus.view(t, n), "d_E": d.view(t, n), "scale": factor.view(t, n)}
 
     def stats(self) -> dict[str, float]:
         return dict(self._stats)

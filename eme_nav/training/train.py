@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from eme_nav.bonus.registry import BONUSES, make_bonus
+from eme_nav.bonus.registry import BONUSES, BonusSpec, default_coef, make_bonus
 from eme_nav.env.core import EnvConfig
 from eme_nav.env.vector import ExploreVectorEnv
 from eme_nav.errors import ConfigError
@@ -40,7 +40,7 @@ class TrainConfig:
 
     Attributes:
         scenes: training scenes (a split name such as ``train``, a folder, or a scene).
-        bonus: one of ``none``, ``eme``, ``eme-static``, ``eme-ep``.
+        bonus: a name from :data:`eme_nav.bonus.registry.BONUSES` (``none`` is plain PPO).
         total_steps: environment steps over all envs.
         num_envs: agents stepped together (one ray cast per scene per step).
         seed: seeds the networks, the action sampling and the environments.
@@ -48,7 +48,8 @@ class TrainConfig:
         semantic: feed the category image to the encoder too.
         recurrent: add a GRU after the CNN.
         reward: ``none`` (reward-free, the default) or ``coverage`` (new m² per step).
-        bonus_coef: weight of the (normalised) bonus in the reward.
+        bonus_coef: weight of the (normalised) bonus in the reward; ``None`` takes the method's
+            default (:func:`eme_nav.bonus.registry.default_coef`).
         normalize_bonus: divide the bonus by the running std of its discounted return.
         max_scale: EME's M.
         episode_steps: episode length (Habitat's 500).
@@ -67,7 +68,7 @@ class TrainConfig:
     semantic: bool = False
     recurrent: bool = False
     reward: str = "none"
-    bonus_coef: float = 1.0
+    bonus_coef: float | None = None
     normalize_bonus: bool = True
     max_scale: float = 30.0
     episode_steps: int = 500
@@ -84,6 +85,17 @@ class TrainConfig:
             )
         if self.num_envs < 1 or self.checkpoint_every < 1:
             raise ConfigError("num_envs and checkpoint_every must be >= 1")
+
+    @property
+    def coef(self) -> float:
+        """The bonus coefficient in effect."""
+        return default_coef(self.bonus) if self.bonus_coef is None else self.bonus_coef
+
+    def bonus_spec(self, num_actions: int, num_envs: int | None = None) -> BonusSpec:
+        """What this run's bonus is built from (``num_envs`` defaults to the run's)."""
+        res = self.resolution
+        return BonusSpec(self.encoder_config().channels, res, res, num_actions,
+                         self.num_envs if num_envs is None else num_envs, seed=self.seed + 1, max_scale=self.max_scale)
 
     @property
     def num_updates(self) -> int:
@@ -253,8 +265,7 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
     optimizer = torch.optim.Adam(policy.parameters(), lr=ppo.lr, eps=ppo.eps)
     enc = config.encoder_config()
     res = config.resolution
-    bonus = make_bonus(config.bonus, enc.channels, res, res, num_actions, config.num_envs, seed=config.seed + 1,
-                       max_scale=config.max_scale)
+    bonus = make_bonus(config.bonus, config.bonus_spec(num_actions))
     normalizer = RewardNormalizer(ppo.gamma, config.num_envs)
     generator = torch.Generator().manual_seed(config.seed)
     start_update, global_step = 0, 0
@@ -279,7 +290,7 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
         transitions = storage.transitions()
         raw_bonus = bonus.compute(transitions)
         scaled = normalizer(raw_bonus) if config.normalize_bonus and config.bonus != "none" else raw_bonus
-        advantages, returns = advantages_and_returns(storage, config.bonus_coef * scaled, last_value, ppo)
+        advantages, returns = advantages_and_returns(storage, config.coef * scaled, last_value, ppo)
         t_ppo = time.perf_counter()
         stats = ppo_update(policy, optimizer, PPOBatch(storage.x, storage.actions, storage.logprobs, storage.values,
                                                         advantages, returns, storage.episode_start, storage.hidden0),
@@ -299,7 +310,7 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
             "episode_explored_m2": round(float(np.mean([m for _, m in finished])), 3) if finished else float("nan"),
             "coverage_now": round(float(np.mean(info["coverage"])), 4),
             "bonus_raw_mean": round(raw_bonus.mean().item(), 6),
-            "bonus_reward_mean": round((config.bonus_coef * scaled).mean().item(), 6),
+            "bonus_reward_mean": round((config.coef * scaled).mean().item(), 6),
             **{f"bonus_{k}": round(v, 6) for k, v in bonus.stats().items()},
             **{f"bonus_{k}": round(v, 6) for k, v in bonus_metrics.items()},
             "time_rollout_s": round(t_bonus - t_roll, 3), "time_bonus_compute_s": round(t_ppo - t_bonus, 3),
