@@ -12,6 +12,8 @@ from typing import Callable
 
 from eme_nav.bonus.base import Bonus, NoBonus
 from eme_nav.bonus.eme import EME, EMEConfig
+from eme_nav.bonus.noveld import NovelD, NovelDConfig
+from eme_nav.bonus.rnd import RND
 from eme_nav.errors import ConfigError
 
 
@@ -43,6 +45,10 @@ _REGISTRY: dict[str, tuple[Callable[[BonusSpec], Bonus], float]] = {
     "eme": (_eme("zeta"), 1.0),
     "eme-static": (_eme("static"), 1.0),
     "eme-ep": (_eme("episodic"), 1.0),
+    "rnd": (lambda s: RND(s.in_channels, s.height, s.width, seed=s.seed), 0.1),
+    "noveld": (lambda s: NovelD(s.in_channels, s.height, s.width, s.num_envs, seed=s.seed), 1.0),
+    "noveld-noep": (lambda s: NovelD(s.in_channels, s.height, s.width, s.num_envs, NovelDConfig(episodic=False),
+                                     seed=s.seed), 1.0),
 }
 BONUSES = tuple(_REGISTRY)
 
