@@ -96,7 +96,7 @@ def test_scale_factor_is_above_one_on_unseen_states_and_near_one_on_well_visited
     g = torch.Generator().manual_seed(0)
     for _ in range(150):  # the reward models regress the (reward-free) 0 on the visited states
         idx = torch.randint(0, len(seen), (64,), generator=g)
-        loss = bonus.reward_loss(seen[idx], a[idx], r[idx])
+        loss = bonus.reward_loss(seen[idx], a[idx], r[idx], torch.ones(64, bonus.config.ensemble))
         bonus.optimizer.zero_grad()
         loss.backward()
         bonus.optimizer.step()

@@ -2,7 +2,8 @@
 
     python tools/bonus_by_action.py --checkpoint runs/eme/ckpt.pt --scenes test --steps 128
 
-Shows what a bonus pays for: e.g. whether turning on the spot earns more than walking.
+Shows what a bonus pays for, term by term (``Bonus.terms``): e.g. whether turning on the spot
+earns more than walking, and which factor makes the difference.
 """
 
 from __future__ import annotations
@@ -58,13 +59,14 @@ def main(argv: list[str] | None = None) -> int:
     policy = _Uniform(num_actions)
     storage = RolloutStorage(args.steps, args.envs, (enc.channels, res, res), num_actions)
     Rollout(envs, enc, args.seed, policy.initial_hidden(args.envs)).collect(policy, storage, torch.Generator().manual_seed(args.seed))
-    b = bonus.compute(storage.transitions()).numpy()
+    terms = {k: v.numpy() for k, v in bonus.terms(storage.transitions()).items()}
     actions = storage.actions.numpy()
     names = {v: k for k, v in ACTIONS.items()}
-    print(f"{config.bonus} bonus of {args.checkpoint}, {b.size} random-action transitions in {args.scenes}")
+    print(f"{config.bonus} bonus of {args.checkpoint}, {actions.size} random-action transitions in {args.scenes}")
     for a in range(num_actions):
-        sel = b[actions == a]
-        print(f"  {names[a]:<13} mean {sel.mean():.4f}  median {np.median(sel):.4f}  (n={sel.size})")
+        sel = actions == a
+        cells = "  ".join(f"{k} mean {v[sel].mean():.4f} median {np.median(v[sel]):.4f}" for k, v in terms.items())
+        print(f"  {names[a]:<13} {cells}  (n={int(sel.sum())})")
     return 0
 
 

@@ -54,7 +54,11 @@ class EMEConfig:
         gamma: the metric's discount (the RL discount, 0.99).
         lr: Adam learning rate of the metric network and the reward models.
         target_tau: Polyak rate of the metric's target copy, per gradient step.
-        minibatch / updates: pairs per gradient step and gradient steps per rollout.
+        minibatch / updates: pairs per metric gradient step and metric steps per rollout
+            (Algorithm 1 line 12: "sample a mini batch").
+        reward_epochs: passes of the reward models over the whole rollout per update, in
+            ``minibatch``-sized steps (Algorithm 1 line 13 trains them on all of D_tau; one
+            bootstrap resample of the rollout per model per update).
         zeta_momentum: EMA rate of the running mean of zeta that sets the scale.
         counts: pose discretisation for ``scale="episodic"``.
     """
@@ -69,6 +73,7 @@ class EMEConfig:
     target_tau: float = 0.01
     minibatch: int = 128
     updates: int = 4
+    reward_epochs: int = 1
     zeta_momentum: float = 0.9
     counts: CountConfig = CountConfig()
 
@@ -77,6 +82,8 @@ class EMEConfig:
             raise ConfigError(f"EMEConfig.scale={self.scale!r}: use one of {SCALES}")
         if self.max_scale < 1:
             raise ConfigError(f"EMEConfig.max_scale={self.max_scale!r}: M must be >= 1")
+        if self.reward_epochs < 1 or self.updates < 1 or self.minibatch < 2:
+            raise ConfigError("EMEConfig needs reward_epochs >= 1, updates >= 1 and minibatch >= 2")
         if self.ensemble < 2:
             raise ConfigError(f"EMEConfig.ensemble={self.ensemble!r}: a variance needs at least 2 models")
         if not 0 < self.target_tau <= 1 or not 0 <= self.zeta_momentum < 1:
@@ -234,40 +241,48 @@ class EME(Bonus):
         z = self.metric(x)
         return ((l1_distance(z, z[perm]) - target) ** 2).mean()
 
-    def reward_loss(self, x: torch.Tensor, a: torch.Tensor, r: torch.Tensor) -> torch.Tensor:
-        """MSE of each reward model on its own bootstrap resample of the minibatch (as sample counts)."""
-        b, k = x.shape[0], self.config.ensemble
-        draws = torch.randint(0, b, (k, b), generator=self.generator)
-        counts = torch.zeros(k, b).scatter_add_(1, draws, torch.ones(k, b))  # model k's resample
+    def reward_loss(self, x: torch.Tensor, a: torch.Tensor, r: torch.Tensor, counts: torch.Tensor) -> torch.Tensor:
+        """MSE of each reward model on its own bootstrap resample, given as sample counts (B, K)."""
         err = (self.rewards.predict(x, a) - r.unsqueeze(1)) ** 2  # (b, k)
-        return (err * counts.T).sum() / (b * k)
+        return (err * counts).sum() / (len(x) * self.config.ensemble)
 
     def update(self, batch: Transitions, policy: ActorCritic) -> dict[str, float]:
         cfg = self.config
         x, nx, a, r = batch.flat("x"), batch.flat("next_x"), batch.flat("actions"), batch.flat("rewards")
         starts = batch.flat("episode_start")
+        size = min(cfg.minibatch, len(x))
         m_losses, r_losses = [], []
-        for _ in range(cfg.updates):
-            idx = torch.randint(0, len(x), (min(cfg.minibatch, len(x)),), generator=self.generator)
+        for _ in range(cfg.updates):  # Eq. 9 on sampled minibatches
+            idx = torch.randint(0, len(x), (size,), generator=self.generator)
             with torch.no_grad():  # the current policy, no gradient into it
                 logits, _, _ = policy(x[idx], policy.initial_hidden(len(idx)), torch.ones_like(starts[idx]))
             perm = torch.randperm(len(idx), generator=self.generator)
             m_loss = self.metric_loss(x[idx], nx[idx], a[idx], r[idx], logits, perm)
-            r_loss = self.reward_loss(x[idx], a[idx], r[idx])
-            self.optimizer.zero_grad(set_to_none=True)
-            (m_loss + r_loss).backward()
-            self.optimizer.step()
+            self._step(m_loss)
             with torch.no_grad():
                 for p, tp in zip(self.metric.parameters(), self.target.parameters()):
                     tp.lerp_(p, cfg.target_tau)
             m_losses.append(m_loss.item())
-            r_losses.append(r_loss.item())
+        for _ in range(cfg.reward_epochs):  # the ensemble on all of the rollout, each model its own resample
+            draws = torch.randint(0, len(x), (cfg.ensemble, len(x)), generator=self.generator)
+            counts = torch.zeros(cfg.ensemble, len(x)).scatter_add_(1, draws, torch.ones(cfg.ensemble, len(x))).T
+            order = torch.randperm(len(x), generator=self.generator)
+            for k in range(0, len(x), size):
+                idx = order[k : k + size]
+                r_loss = self.reward_loss(x[idx], a[idx], r[idx], counts[idx])
+                self._step(r_loss)
+                r_losses.append(r_loss.item())
         with torch.no_grad():
             sample = torch.randint(0, len(x), (min(512, len(x)),), generator=self.generator)
             zeta = self.rewards.variance(x[sample], a[sample]).mean()
             self.zeta_mean = zeta if not torch.isfinite(self.zeta_mean) else torch.lerp(zeta, self.zeta_mean, cfg.zeta_momentum)
         return {"metric_loss": float(sum(m_losses) / len(m_losses)), "reward_loss": float(sum(r_losses) / len(r_losses)),
                 "zeta_mean": float(self.zeta_mean)}
+
+    def _step(self, loss: torch.Tensor) -> None:
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
 
     def get_extra_state(self) -> dict:
         return {"optimizer": self.optimizer.state_dict(), "generator": self.generator.get_state(), "counts": self.counter.state()}

@@ -1,0 +1,72 @@
+"""The head-to-head benchmark on a tiny budget: every method end to end, outputs, resuming."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import pytest
+
+from eme_nav.agents import AGENTS
+from eme_nav.bench_explore import ExploreBenchConfig, run_benchmark
+from eme_nav.bonus.registry import BONUSES
+from eme_nav.errors import ConfigError
+
+TINY = ExploreBenchConfig(methods=(*BONUSES, *AGENTS), seeds=1, steps=32, envs=2, rollout_steps=16,
+                          train_scenes="scenes/train/train_000", test_scenes="scenes/test/test_000",
+                          episodes=1, episode_steps=16, sps_rounds=0)
+
+
+@pytest.fixture(scope="module")
+def bench(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench")
+    return out, run_benchmark(TINY, out, progress=False)
+
+
+def test_every_method_trains_and_evaluates_clean_and_noisy(bench):
+    out, summary = bench
+    assert list(summary["methods"]) == list(TINY.methods)
+    for method, row in summary["methods"].items():
+        for name in ("clean", "noisy"):
+            assert 0 < row[name]["coverage"]["mean"] <= 1 and row[name]["explored_m2"]["mean"] > 0
+            result = json.loads((out / "runs" / method / "seed0" / f"eval_{name}.json").read_text())
+            assert result["noisy_tv"] is (name == "noisy") and result["overall"]["episodes"] == 1
+        if method in BONUSES:
+            assert row["kind"] == "learned" and row["run_sps"]["mean"] > 0
+            assert len(row["curve"]["steps"]) == len(row["curve"]["mean"])
+    for name in ("summary.json", "summary.md", "training_coverage.png", "heldout_clean.png", "heldout_noisy.png"):
+        assert (out / name).stat().st_size > 0
+    table = (out / "summary.md").read_text()
+    assert all(f"| {m} |" in table for m in TINY.methods)
+
+
+def test_a_rerun_only_runs_missing_jobs_and_refuses_other_settings(bench):
+    out, _ = bench
+    done = out / "runs" / "eme" / "seed0" / "eval_clean.json"
+    before = done.stat().st_mtime_ns
+    more = replace(TINY, methods=("eme", "random"), seeds=2)
+    summary = run_benchmark(more, out, progress=False)
+    assert done.stat().st_mtime_ns == before  # finished jobs are not redone
+    assert (out / "runs" / "eme" / "seed1" / "eval_noisy.json").exists()
+    assert len(summary["methods"]["eme"]["clean"]["per_seed"]) == 2
+    with pytest.raises(ConfigError, match="different steps"):
+        run_benchmark(replace(TINY, steps=64), out, progress=False)
+
+
+def test_a_half_trained_run_resumes_from_its_checkpoint(tmp_path):
+    config = replace(TINY, methods=("eme",), steps=64)
+    run_benchmark(config, tmp_path, progress=False)
+    run = tmp_path / "runs" / "eme" / "seed0"
+    for name in ("train.json", "eval_clean.json", "eval_noisy.json"):  # as if killed after training
+        (run / name).unlink()
+    summary = run_benchmark(config, tmp_path, progress=False)
+    rows = (run / "metrics.csv").read_text().strip().splitlines()
+    assert [r.split(",")[0] for r in rows[1:]] == ["1", "2"]  # resumed at the end: no update repeated
+    assert summary["methods"]["eme"]["clean"]["coverage"]["mean"] > 0
+
+
+def test_bad_methods_are_refused():
+    with pytest.raises(ConfigError, match="unknown method"):
+        replace(TINY, methods=("eme", "nope"))
+    with pytest.raises(ConfigError, match="each method once"):
+        replace(TINY, methods=("eme", "eme"))
