@@ -81,7 +81,8 @@ def test_networks_are_the_official_ones():
     linears = lambda net: [m for m in net.modules() if isinstance(m, torch.nn.Linear)]  # noqa: E731
     assert len(linears(bonus.target)) == 1 and len(linears(bonus.predictor)) == 3  # the predictor is deeper
     assert not any(p.requires_grad for p in bonus.target.parameters())
-    assert {id(p) for g in bonus.optimizer.param_groups for p in g["params"]} == {id(p) for p in bonus.predictor.parameters()}
+    trained = {id(p) for g in bonus.optimizer.param_groups for p in g["params"]}
+    assert trained == {id(p) for p in bonus.predictor.parameters()}
     x = torch.rand(5, 4, RES, RES)
     assert bonus.target(x).shape == bonus.predictor(x).shape == (5, 512)
 

@@ -125,7 +125,8 @@ class ObservationNormalizer(nn.Module):
         self.var.copy_(torch.from_numpy(np.asarray(rms.var)))
         self.count.fill_(rms.count)
 
-    def forward(self, x: torch.Tensor, mean: torch.Tensor | None = None, var: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, mean: torch.Tensor | None = None,
+                var: torch.Tensor | None = None) -> torch.Tensor:
         """``clip((x - mean) / sqrt(var + eps), -clip, clip)``, with the stored statistics unless given."""
         mean = (self.mean if mean is None else mean).float()
         std = ((self.var if var is None else var) + self.eps).sqrt().float()
