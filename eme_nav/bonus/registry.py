@@ -11,8 +11,12 @@ from dataclasses import dataclass
 from typing import Callable
 
 from eme_nav.bonus.base import Bonus, NoBonus
+from eme_nav.bonus.e3b import E3B
 from eme_nav.bonus.eme import EME, EMEConfig
+from eme_nav.bonus.icm import ICM
+from eme_nav.bonus.liberty import Liberty
 from eme_nav.bonus.noveld import NovelD, NovelDConfig
+from eme_nav.bonus.ride import RIDE, RIDEConfig
 from eme_nav.bonus.rnd import RND
 from eme_nav.errors import ConfigError
 
@@ -49,6 +53,12 @@ _REGISTRY: dict[str, tuple[Callable[[BonusSpec], Bonus], float]] = {
     "noveld": (lambda s: NovelD(s.in_channels, s.height, s.width, s.num_envs, seed=s.seed), 1.0),
     "noveld-noep": (lambda s: NovelD(s.in_channels, s.height, s.width, s.num_envs, NovelDConfig(episodic=False),
                                      seed=s.seed), 1.0),
+    "icm": (lambda s: ICM(s.in_channels, s.height, s.width, s.num_actions, s.num_envs, seed=s.seed), 0.005),
+    "ride": (lambda s: RIDE(s.in_channels, s.height, s.width, s.num_actions, s.num_envs, seed=s.seed), 0.1),
+    "ride-noep": (lambda s: RIDE(s.in_channels, s.height, s.width, s.num_actions, s.num_envs, RIDEConfig(episodic=False),
+                                 seed=s.seed), 0.1),
+    "e3b": (lambda s: E3B(s.in_channels, s.height, s.width, s.num_actions, s.num_envs, seed=s.seed), 0.1),
+    "liberty": (lambda s: Liberty(s.in_channels, s.height, s.width, s.num_actions, s.num_envs, seed=s.seed), 0.05),
 }
 BONUSES = tuple(_REGISTRY)
 
