@@ -183,7 +183,8 @@ def test_noveld_is_the_clipped_novelty_difference_with_alpha(rollout, alpha):
 
 
 def test_noveld_pays_nothing_on_a_repeated_pose_and_noep_does(seen):
-    batch = still(torch.cat([seen, seen[:N]]))  # every step of the episode is at the same pose
+    batch = still(torch.cat([seen, seen[:N]]))  # after its first step the agent stays at one pose
+    batch.poses[0, :, 0] = 5.0  # the episode starts elsewhere (its start is counted too)
     ep, noep = NovelD(4, RES, RES, N), NovelD(4, RES, RES, N, NovelDConfig(episodic=False))
     terms = ep.terms(batch)
     assert terms["first_visit"][0].tolist() == [1.0, 1.0] and (terms["first_visit"][1:] == 0).all()
@@ -195,6 +196,7 @@ def test_noveld_pays_nothing_on_a_repeated_pose_and_noep_does(seen):
     batch.episode_start[0] = False
     assert (ep.compute(batch) == 0).all()
     batch.episode_start[5] = True
+    batch.poses[5, :, 0] = 5.0
     assert ep.terms(batch)["first_visit"][:, 0].tolist() == [0.0] * 5 + [1.0] + [0.0] * 10
 
 

@@ -154,11 +154,12 @@ def test_ablations_static_and_episodic(seen):
         d = static.distance(storage.transitions().flat("x"), storage.transitions().flat("next_x"))
     assert torch.allclose(static.compute(storage.transitions()).reshape(-1), d, rtol=1e-4)
     ep = eme(scale="episodic")
-    storage.next_poses[:] = 0.0  # the agent never moves: the count grows 1, 2, 3, ...
+    storage.poses[:] = 0.0
+    storage.next_poses[:] = 0.0  # the agent never moves: with its start counted, the count grows 2, 3, 4, ...
     b = ep.compute(storage.transitions())
     with torch.no_grad():
         d = ep.distance(storage.transitions().flat("x"), storage.transitions().flat("next_x")).view(16, 2)
-    counts = torch.arange(1, 17).float()[:, None]
+    counts = torch.arange(2, 18).float()[:, None]
     assert torch.allclose(b, d / counts.sqrt(), rtol=1e-4)
     with pytest.raises(ConfigError):
         EMEConfig(scale="count")
@@ -171,6 +172,8 @@ def test_episodic_counter_keys_and_resets():
     assert keys[0, 0] == keys[1, 0] and keys[1, 0] != keys[2, 0] and keys[2, 0] != keys[3, 0]
     counter = EpisodicCounter(1, cfg)
     starts = torch.tensor([[True], [False], [False], [False]])
-    assert counter.visit(poses, starts)[:, 0].tolist() == [1, 2, 1, 1]
-    assert counter.visit(poses[:2], torch.tensor([[False], [False]]))[:, 0].tolist() == [3, 4]  # same episode
-    assert counter.visit(poses[:2], torch.tensor([[True], [False]]))[:, 0].tolist() == [1, 2]  # a new one
+    nxt = poses.roll(-1, 0)  # s_{t+1} = the next row's pose: 1, 2, 3, 0
+    # the episode's first state (pose 0) is counted at its start, so s_4 = pose 0's key is a revisit
+    assert counter.visit(poses, nxt, starts)[:, 0].tolist() == [2, 1, 1, 3]
+    assert counter.visit(poses[:2], nxt[:2], torch.tensor([[False], [False]]))[:, 0].tolist() == [4, 2]  # same episode
+    assert counter.visit(poses[:2], nxt[:2], torch.tensor([[True], [False]]))[:, 0].tolist() == [2, 1]  # a new one

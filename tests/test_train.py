@@ -40,7 +40,7 @@ def test_every_bonus_trains_end_to_end(tmp_path, bonus):
         assert key in log[0]
     assert int(log[1]["episodes"]) == 2  # 24-step episodes end inside the second rollout
     if bonus != "none":
-        assert float(log[-1]["bonus_raw_mean"]) > 0 and "bonus_metric_loss" in log[0]
+        assert float(log[-1]["bonus_raw_mean"]) != 0 and "bonus_metric_loss" in log[0]  # LIBERTY's is signed
     state = torch.load(ckpt, weights_only=False)
     assert state["update"] == 3 and state["global_step"] == 96
 

@@ -44,13 +44,16 @@ class EpisodicCounter:
         self.config = config
         self._counts: list[dict[int, int]] = [dict() for _ in range(num_envs)]
 
-    def visit(self, next_poses: torch.Tensor, episode_start: torch.Tensor) -> np.ndarray:
+    def visit(self, poses: torch.Tensor, next_poses: torch.Tensor, episode_start: torch.Tensor) -> np.ndarray:
         """Count each ``s_{t+1}`` of a ``(T, N)`` rollout; returns ``N_ep(s_{t+1})`` after the visit.
 
-        ``episode_start[t]`` clears env's memory before step ``t`` (a new episode's ``s_t``
-        is counted first), so counts carry over across rollouts within an episode.
+        ``episode_start[t]`` clears env's memory before step ``t`` and counts the new episode's
+        first state ``s_t`` (``poses[t]``) once, as the official code counts the reset
+        observation, so returning to the start pose is not a first visit. Counts carry over
+        across rollouts within an episode.
         """
         keys = pose_keys(next_poses, self.config)
+        first = pose_keys(poses, self.config)
         starts = np.asarray(episode_start, bool)
         t_max, n = keys.shape
         out = np.empty((t_max, n), np.int64)
@@ -59,6 +62,7 @@ class EpisodicCounter:
             for t in range(t_max):
                 if starts[t, e]:
                     counts.clear()
+                    counts[int(first[t, e])] = 1
                 key = int(keys[t, e])
                 counts[key] = counts.get(key, 0) + 1
                 out[t, e] = counts[key]

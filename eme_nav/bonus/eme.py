@@ -204,7 +204,7 @@ class EME(Bonus):
             factor = torch.ones_like(d)
             self._stats = {}
         else:
-            counts = self.counter.visit(batch.next_poses, batch.episode_start)
+            counts = self.counter.visit(batch.poses, batch.next_poses, batch.episode_start)
             factor = torch.as_tensor(counts, dtype=torch.float32).reshape(-1).rsqrt()
             self._stats = {}
         bonus = d * factor
@@ -288,6 +288,6 @@ class EME(Bonus):
         return {"optimizer": self.optimizer.state_dict(), "generator": self.generator.get_state(), "counts": self.counter.state()}
 
     def set_extra_state(self, state: dict) -> None:
-        self.optimizer.load_state_dict(state["optimizer"])
+        self.optimizer.load_state_dict(copy.deepcopy(state["optimizer"]))  # never share Adam's tensors with the source
         self.generator.set_state(state["generator"])
         self.counter.load_state(state["counts"])

@@ -75,7 +75,7 @@ class NovelD(RND):
         difference = torch.clamp(nxt - self.noveld.alpha * now, min=0.0)
         out = {"novelty_difference": difference}
         if self.noveld.episodic:
-            counts = self.counter.visit(batch.next_poses, batch.episode_start)
+            counts = self.counter.visit(batch.poses, batch.next_poses, batch.episode_start)
             out["first_visit"] = torch.as_tensor(counts == 1, dtype=torch.float32)
             bonus = difference * out["first_visit"]
         else:

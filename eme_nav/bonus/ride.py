@@ -59,7 +59,7 @@ class RIDE(DynamicsBonus):
         z, z_next = self.model.successor_embeddings(batch)
         impact = torch.linalg.vector_norm(z_next - z, dim=-1)
         if self.config.episodic:
-            counts = torch.as_tensor(self.counter.visit(batch.next_poses, batch.episode_start), dtype=torch.float32)
+            counts = torch.as_tensor(self.counter.visit(batch.poses, batch.next_poses, batch.episode_start), dtype=torch.float32)
             factor = counts.rsqrt()
         else:
             counts, factor = torch.ones_like(impact), torch.ones_like(impact)

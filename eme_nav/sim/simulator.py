@@ -61,7 +61,8 @@ class World:
         self.refresh_tv(np.random.default_rng(0))
         self.mover = Mover(self.navmap, caster, config.actions)
         self.frame = GridFrame.from_navmap(self.navmap)
-        release_freed_memory()
+        if any(m.texture is not None for m in scene.materials):
+            release_freed_memory()  # decoded full-size textures were shrunk (a full gc costs ~1 s, so only then)
 
     @classmethod
     def load(cls, path: str | Path, config: SimConfig = SimConfig()) -> "World":
