@@ -99,7 +99,8 @@ def run_benchmark(config: ExploreBenchConfig, out: str | Path, progress: bool = 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     _check_same_config(config, out / "benchmark.json")
-    jobs = [(m, s) for m in config.methods for s in range(config.seeds) if not _job_done(out, m, s)]
+    # seed-major: a partly finished benchmark already has whole seeds of every method
+    jobs = [(m, s) for s in range(config.seeds) for m in config.methods if not _job_done(out, m, s)]
     if config.sps_rounds and not (out / "sps.json").exists():
         _measure_sps(config, out)  # alone, before the parallel jobs, so the speeds are not disturbed
     bar = tqdm(total=len(jobs), unit="job", desc="bench explore", disable=not progress)
