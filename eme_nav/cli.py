@@ -172,11 +172,22 @@ def cmd_train(args) -> int:
 
 
 def cmd_eval(args) -> int:
-    from eme_nav.training.evaluate import evaluate, make_agent
+    from eme_nav.scene.catalog import list_scenes
+    from eme_nav.training.evaluate import PolicyAgent, evaluate, make_agent
+    from eme_nav.training.record import Recording
 
     agent, env_config = make_agent(args.checkpoint, args.agent)
-    result = evaluate(agent, args.scenes, args.episodes, args.seed, env_config, out=args.out, progress=not args.quiet,
-                      episode_steps=args.steps, noisy_tv=args.noisy_tv)
+    if args.rerun is None:
+        result = evaluate(agent, args.scenes, args.episodes, args.seed, env_config, out=args.out, progress=not args.quiet,
+                          episode_steps=args.steps, noisy_tv=args.noisy_tv)
+    else:
+        policy = isinstance(agent, PolicyAgent)
+        label = args.label or (agent.config.bonus if policy else args.agent)
+        with Recording(args.rerun, per_scene=len(list_scenes(args.scenes)) > 1) as recording:
+            observer = recording.observer(label, agent.bonus() if policy else None, agent.config.encoder_config() if policy else None)
+            result = evaluate(agent, args.scenes, args.episodes, args.seed, env_config, out=args.out, progress=not args.quiet,
+                              episode_steps=args.steps, noisy_tv=args.noisy_tv, observer=observer)
+        written = recording.paths
     if args.json:
         print(json.dumps({k: v for k, v in result.items() if k != "episodes"}, indent=2))
         return 0
@@ -188,8 +199,62 @@ def cmd_eval(args) -> int:
     c, m = result["overall"]["coverage"], result["overall"]["explored_m2"]
     print(f"  {'overall':<16} coverage {c['mean']:.3f} ± {c['std']:.3f}   explored {m['mean']:.1f} ± {m['std']:.1f} m²")
     if args.out:
-        print(f"wrote {Path(args.out) / 'eval.json'} and maps in {Path(args.out) / 'maps'}")
+        out = Path(args.out)
+        print(f"wrote {out / 'eval.json'}, maps in {out / 'maps'}, contact sheets in {out / 'sheets'}, plots in {out / 'coverage'}")
+    if args.rerun:
+        print(f"wrote {', '.join(str(p) for p in written)} (view with `eme-nav view FILE`)")
     return 0
+
+
+class _MethodAction(argparse.Action):
+    """``--checkpoint`` and ``--agent`` append to one ordered list, so ``--label`` can follow their order."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        methods = list(getattr(namespace, "methods", None) or [])
+        methods.append((self.dest, values))
+        namespace.methods = methods
+
+
+def cmd_record(args) -> int:
+    from eme_nav.training.record import RecordConfig, record
+
+    t0 = time.perf_counter()
+    config = RecordConfig(resolution=args.resolution, every=args.every, map_every=args.map_every)
+    summary = record(args.methods or [], args.scene, args.episodes, args.seed, args.out, steps=args.steps,
+                     labels=args.label, config=config, progress=not args.quiet)
+    for label, r in summary["methods"].items():
+        c = r["coverage"]
+        print(f"  {label:<16} coverage {c['mean']:.3f} ± {c['std']:.3f} over {r['episodes']} episodes")
+    print(f"wrote {summary['path']} ({summary['bytes'] / 1e6:.1f} MB) in {time.perf_counter() - t0:.1f} s "
+          f"(view with `eme-nav view {summary['path']}`)")
+    return 0
+
+
+def cmd_view(args) -> int:
+    import os
+    import subprocess
+
+    from eme_nav.errors import RecordingError
+
+    path = Path(args.file)
+    if not path.is_file():
+        raise RecordingError(f"recording not found: {path} (write one with `eme-nav record --scene SCENE --agent random --out {path}`)")
+    with path.open("rb") as f:
+        if f.read(3) != b"RRF":
+            raise RecordingError(f"{path} is not a Rerun recording (.rrd): it does not start with the RRF header; record it again")
+    url = f"http://127.0.0.1:{args.web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{args.grpc_port}%2Fproxy"
+    headless = sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    if headless and not args.web:
+        raise RecordingError(
+            f"no display to open the viewer on (DISPLAY and WAYLAND_DISPLAY are unset): run `eme-nav view {path} --web` "
+            f"and open {url} in a browser (over SSH: `ssh -L {args.web_port}:127.0.0.1:{args.web_port} "
+            f"-L {args.grpc_port}:127.0.0.1:{args.grpc_port} HOST` first)"
+        )
+    command = [sys.executable, "-m", "rerun", str(path)]  # rerun-sdk's bundled viewer binary
+    if args.web:
+        command += ["--serve-web", "--web-viewer-port", str(args.web_port), "--port", str(args.grpc_port)]
+        print(f"serving {path}: open {url} (Ctrl-C stops)", flush=True)
+    return subprocess.call(command)
 
 
 def cmd_bench_render(args) -> int:
@@ -206,6 +271,22 @@ def cmd_bench_train(args) -> int:
     result = bench_train(args.scenes, envs=args.envs, resolution=args.resolution, updates=args.updates, rounds=args.rounds,
                          seed=args.seed, bonuses=tuple(args.bonuses))
     print(json.dumps(result, indent=2) if args.json else result["table"])
+    return 0
+
+
+def cmd_bench_explore(args) -> int:
+    from eme_nav.bench_explore import DEFAULT_METHODS, ExploreBenchConfig, run_benchmark
+
+    methods = DEFAULT_METHODS if args.methods is None else tuple(m.strip() for m in args.methods.split(",") if m.strip())
+    config = ExploreBenchConfig(methods=methods, seeds=args.seeds, steps=args.steps, envs=args.envs, resolution=args.resolution,
+                                train_scenes=args.train_scenes, test_scenes=args.test_scenes, episodes=args.episodes,
+                                episode_steps=args.episode_steps, lr=args.lr, entropy_coef=args.entropy_coef,
+                                rollout_steps=args.rollout_steps, sps_rounds=args.sps_rounds, workers=args.workers)
+    run_benchmark(config, args.out, progress=not args.quiet)
+    out = Path(args.out)
+    print((out / "summary.md").read_text())
+    print(f"wrote {out / 'summary.json'}, {out / 'summary.md'}, {out / 'training_coverage.png'}, {out / 'heldout_clean.png'}, "
+          f"{out / 'heldout_noisy.png'}; runs in {out / 'runs'}")
     return 0
 
 
@@ -315,8 +396,32 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--noisy-tv", action="store_true", help="evaluate with the Noisy-TV screen on")
     ev.add_argument("--json", action="store_true")
     ev.add_argument("--quiet", action="store_true")
-    ev.add_argument("--out", help="write eval.json and a top-down PNG per episode here")
+    ev.add_argument("--out", help="write eval.json, a top-down map and a contact sheet per episode, a coverage plot per scene")
+    ev.add_argument("--rerun", metavar="PATH.rrd", help="also write a Rerun recording (one file per scene when several)")
+    ev.add_argument("--label", help="the method's name in the recording (default: the bonus or agent name)")
     ev.set_defaults(func=cmd_eval)
+
+    rc = sub.add_parser("record", help="record episodes of one or more methods on one scene into a Rerun .rrd file")
+    rc.add_argument("--scene", required=True, help="a scene folder or mesh file, e.g. scenes/test/test_000")
+    rc.add_argument("--checkpoint", action=_MethodAction, metavar="CKPT", help="a trained run's ckpt.pt (repeatable)")
+    rc.add_argument("--agent", action=_MethodAction, choices=["random", "frontier"], help="a reference agent (repeatable)")
+    rc.add_argument("--label", action="append", help="one name per --checkpoint/--agent, in order (default: bonus/agent name)")
+    rc.add_argument("--episodes", type=int, default=1, help="episodes per method (same starts for every method)")
+    rc.add_argument("--steps", type=int, default=500, help="episode length")
+    rc.add_argument("--seed", type=int, default=0)
+    rc.add_argument("--resolution", type=int, default=128, help="recorded camera images (a checkpoint still acts on its own)")
+    rc.add_argument("--every", type=int, default=1, help="log camera images every k-th step (poses and scalars every step)")
+    rc.add_argument("--map-every", type=int, default=10, help="log the top-down map every k-th step")
+    rc.add_argument("--quiet", action="store_true")
+    rc.add_argument("--out", default="run.rrd")
+    rc.set_defaults(func=cmd_record, methods=[])
+
+    vw = sub.add_parser("view", help="open a Rerun recording in the bundled viewer (or serve the web viewer)")
+    vw.add_argument("file", help="a .rrd written by `eme-nav record` or `eme-nav eval --rerun`")
+    vw.add_argument("--web", action="store_true", help="serve the web viewer instead (headless machines, SSH)")
+    vw.add_argument("--web-port", type=int, default=9090, help="HTTP port of the web viewer")
+    vw.add_argument("--grpc-port", type=int, default=9877, help="port the recording is served from")
+    vw.set_defaults(func=cmd_view)
 
     bench = sub.add_parser("bench", help="benchmarks").add_subparsers(dest="bench_command", required=True)
     br = bench.add_parser("render", help="frames/s of the raw cast, depth, RGB-D, RGB-D+semantic and a full env step")
@@ -338,6 +443,26 @@ def build_parser() -> argparse.ArgumentParser:
     bt.add_argument("--seed", type=int, default=0)
     bt.add_argument("--json", action="store_true")
     bt.set_defaults(func=cmd_bench_train)
+
+    bx = bench.add_parser("explore", help="every method trained reward-free, evaluated on unseen (and Noisy-TV) scenes")
+    bx.add_argument("--methods", default=None, help="comma-separated bonuses and reference agents (default: EME, its "
+                    "ablations, the six baselines, random and frontier)")
+    bx.add_argument("--seeds", type=int, default=3)
+    bx.add_argument("--steps", type=int, default=51_200, help="training steps per learned run")
+    bx.add_argument("--envs", type=int, default=8)
+    bx.add_argument("--resolution", type=int, default=64)
+    bx.add_argument("--train-scenes", default="train")
+    bx.add_argument("--test-scenes", default="test")
+    bx.add_argument("--episodes", type=int, default=3, help="evaluation episodes per test scene")
+    bx.add_argument("--episode-steps", type=int, default=500)
+    bx.add_argument("--lr", type=float, default=None, help="PPO learning rate (default: the paper's 7e-5)")
+    bx.add_argument("--entropy-coef", type=float, default=None, help="PPO entropy bonus (default: the paper's 5e-5)")
+    bx.add_argument("--rollout-steps", type=int, default=128)
+    bx.add_argument("--sps-rounds", type=int, default=1, help="rounds of the side-by-side speed measurement (0: skip)")
+    bx.add_argument("--workers", type=int, default=1, help="parallel processes")
+    bx.add_argument("--quiet", action="store_true")
+    bx.add_argument("--out", default="bench_explore")
+    bx.set_defaults(func=cmd_bench_explore)
 
     gen = sub.add_parser("generate", help="generate procedural MP3D-style houses (one, or the shipped splits)")
     gen.add_argument("--seed", type=int, default=0)

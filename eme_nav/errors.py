@@ -24,3 +24,7 @@ class ConfigError(EmeNavError, ValueError):
 
 class ActionError(EmeNavError, ValueError):
     """An action is not one the agent knows."""
+
+
+class RecordingError(EmeNavError):
+    """A Rerun recording cannot be written, found, read or shown (missing file, not an .rrd, no display)."""

@@ -2,24 +2,31 @@
 
 Every scene gets ``episodes`` simultaneous episodes (one vector env of that many agents, no
 auto-reset, so each agent's path and explored map are still there to be drawn at the end).
+An optional :class:`EpisodeObserver` sees every step (the Rerun recorder is one), so recording
+reuses this loop rather than a copy of it.
 """
 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
 from eme_nav.agents import AGENTS
+from eme_nav.bonus.base import Bonus
+from eme_nav.bonus.registry import make_bonus
 from eme_nav.env.core import EnvConfig
 from eme_nav.env.vector import ExploreVectorEnv
 from eme_nav.errors import ConfigError
 from eme_nav.rl.encoder import obs_to_tensor
 from eme_nav.scene.catalog import list_scenes
 from eme_nav.training.train import TrainConfig, build_policy, write_json_atomic
+from eme_nav.viz.plots import plot_curves
+from eme_nav.viz.sheets import contact_sheet
 from eme_nav.viz.topdown import topdown_image, write_png
 
 
@@ -33,10 +40,13 @@ class PolicyAgent:
         try:
             state = torch.load(path, weights_only=False, map_location="cpu")
             self.config = TrainConfig.from_json(state["config"])
-            self.policy = build_policy(self.config, int(state["num_actions"]))
+            self.num_actions = int(state["num_actions"])
+            self.policy = build_policy(self.config, self.num_actions)
             self.policy.load_state_dict(state["policy"])
+            self._bonus_state = state["bonus"]
         except (KeyError, RuntimeError, EOFError, ValueError) as exc:
             raise ConfigError(f"{path} is not an eme-nav checkpoint ({exc})") from exc
+        self.path = path
         self.policy.eval()
         self.steps = int(state["global_step"])
         self._encoder = self.config.encoder_config()
@@ -46,12 +56,36 @@ class PolicyAgent:
         self._hidden = self.policy.initial_hidden(env.num_envs)
         self._start = torch.ones(env.num_envs, dtype=torch.bool)
 
+    def bonus(self) -> Bonus | None:
+        """The run's trained bonus for one env (fresh episodic state), or None for plain PPO."""
+        if self.config.bonus == "none":
+            return None
+        bonus = make_bonus(self.config.bonus, self.config.bonus_spec(self.num_actions, 1))
+        try:
+            bonus.load_state_dict(self._bonus_state)
+        except (KeyError, RuntimeError) as exc:
+            raise ConfigError(f"{self.path}: its bonus state does not fit the {self.config.bonus!r} bonus ({exc})") from exc
+        return bonus.eval()
+
     @torch.no_grad()
     def act(self, obs: dict[str, np.ndarray], info: dict) -> np.ndarray:
         x = obs_to_tensor(obs, self._encoder)
         action, _, _, _, self._hidden = self.policy.act(x, self._hidden, self._start, self._generator)
         self._start = torch.zeros_like(self._start)
         return action.numpy()
+
+
+class EpisodeObserver(Protocol):
+    """Sees a scene's episodes as :func:`evaluate` runs them (all agents of the vector env at once)."""
+
+    def begin(self, scene: Path, env: ExploreVectorEnv, obs: dict[str, np.ndarray], info: dict) -> None:
+        """After ``env.reset``: the first views (step 0)."""
+
+    def step(self, env: ExploreVectorEnv, actions: np.ndarray, obs: dict[str, np.ndarray], info: dict) -> None:
+        """After every ``env.step(actions)``."""
+
+    def end(self, env: ExploreVectorEnv) -> None:
+        """After the scene's last step."""
 
 
 @dataclass(frozen=True)
@@ -79,10 +113,18 @@ def make_agent(checkpoint: str | Path | None, agent: str | None):
 
 
 def evaluate(agent, scenes, episodes: int, seed: int, env_config: EnvConfig, out: str | Path | None = None,
-             progress: bool = True, episode_steps: int | None = None, noisy_tv: bool = False) -> dict:
-    """Per-scene and overall coverage ratio and explored m² (mean ± std over episodes)."""
+             progress: bool = True, episode_steps: int | None = None, noisy_tv: bool = False,
+             observer: EpisodeObserver | None = None, sheet_every: int = 50) -> dict:
+    """Per-scene and overall coverage ratio and explored m² (mean ± std over episodes).
+
+    With ``out``: ``eval.json``; per episode a top-down map (``maps/``) and a contact sheet of
+    every ``sheet_every``-th RGB frame (``sheets/``); per scene a coverage-over-time plot
+    (``coverage/``).
+    """
     if episodes < 1:
         raise ConfigError(f"--episodes must be >= 1, got {episodes}")
+    if sheet_every < 1:
+        raise ConfigError(f"sheet_every must be >= 1, got {sheet_every}")
     if episode_steps is not None:
         env_config = replace(env_config, max_steps=episode_steps)
     if noisy_tv:
@@ -95,12 +137,25 @@ def evaluate(agent, scenes, episodes: int, seed: int, env_config: EnvConfig, out
         env = ExploreVectorEnv(episodes, scene, env_config, autoreset=False)
         obs, info = env.reset(seed=seed + k)
         agent.reset(env, seed + k)
+        if observer is not None:
+            observer.begin(scene, env, obs, info)
         curves = [info["coverage"]]
-        for _ in range(env_config.max_steps):
-            obs, _, _, _, info = env.step(agent.act(obs, info))
+        frames = [(0, obs["rgb"])]
+        for t in range(1, env_config.max_steps + 1):
+            actions = agent.act(obs, info)
+            obs, _, _, _, info = env.step(actions)
+            if observer is not None:
+                observer.step(env, actions, obs, info)
             curves.append(info["coverage"])
+            if out is not None and (t % sheet_every == 0 or t == env_config.max_steps):
+                frames.append((t, obs["rgb"]))
             bar.update()
+        if observer is not None:
+            observer.end(env)
         curves = np.stack(curves, 1)
+        if out is not None:
+            plot_curves({f"episode {i}": c for i, c in enumerate(curves)}, out / "coverage" / f"{scene.parent.name}.png",
+                        "step", "coverage ratio", f"coverage on {scene.parent.name}")
         for i, a in enumerate(env.core.sim.agents):
             episodes_out.append(Episode(str(scene), i, float(info["coverage"][i]), float(info["explored_m2"][i]),
                                         float(info["explorable_m2"][i]), a.steps, a.collisions,
@@ -109,6 +164,8 @@ def evaluate(agent, scenes, episodes: int, seed: int, env_config: EnvConfig, out
                 nav = env.core.sim.worlds[a.world].navmap
                 image = topdown_image(nav, a.state.storey, a.coverage.explored(0), np.array(a.path), nav.explorable_mask(a.start))
                 write_png(out / "maps" / f"{scene.parent.name}_ep{i}.png", image)
+                sheet = contact_sheet([f[i] for _, f in frames], [f"step {t}" for t, _ in frames])
+                write_png(out / "sheets" / f"{scene.parent.name}_ep{i}.png", sheet)
     bar.close()
     result = summarize(episodes_out)
     result.update(seed=seed, episodes_per_scene=episodes, episode_steps=env_config.max_steps, noisy_tv=noisy_tv)

@@ -1,0 +1,278 @@
+"""Rerun recordings of episodes: several methods and episodes of one scene in one ``.rrd`` file.
+
+Each method runs through :func:`eme_nav.training.evaluate.evaluate` (the same loop, seeds and
+starts as ``eme-nav eval``; the same seed gives every method the same start poses), with a
+:class:`RerunObserver` logging every step. The file is written without a viewer and renamed
+into place when complete. Entity paths, the blueprint and measured sizes: ``docs/viewing.md``.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+import torch
+
+from eme_nav.bonus.base import Bonus
+from eme_nav.env.vector import ExploreVectorEnv
+from eme_nav.errors import ConfigError
+from eme_nav.render.renderer import Renderer
+from eme_nav.rl.encoder import EncoderConfig, obs_to_tensor
+from eme_nav.rl.storage import Transitions
+from eme_nav.scene.catalog import list_scenes
+from eme_nav.training.evaluate import PolicyAgent, evaluate, make_agent
+from eme_nav.viz import rerun_log as rl
+from eme_nav.viz.topdown import topdown_image
+
+TIMELINE = "step"
+_COLLISION_COLOR = (220, 40, 40)
+
+
+@dataclass(frozen=True)
+class RecordConfig:
+    """What a recording holds.
+
+    Attributes:
+        resolution: side of the recorded camera images. A checkpoint still acts on its own
+            training resolution; the recorded views are rendered separately from the same pose
+            when the two differ (one extra ray cast per logged frame), so the policy sees
+            exactly what it was trained on and the recording is as sharp as asked.
+        every: camera images every k-th step (poses, paths, collisions and scalars every step).
+        map_every: the top-down map every k-th step (a PNG of the whole floor, the largest
+            item per step: 10 keeps it a few MB per episode). Step 0 and the last step are
+            always logged.
+        map_pixels: longest side of the map image.
+        jpeg_quality: of the RGB images.
+        mesh: how the scene mesh is simplified for display.
+    """
+
+    resolution: int = 128
+    every: int = 1
+    map_every: int = 10
+    map_pixels: int = 600
+    jpeg_quality: int = 85
+    mesh: rl.MeshDisplayConfig = field(default_factory=rl.MeshDisplayConfig)
+
+    def __post_init__(self) -> None:
+        for name in ("resolution", "every", "map_every", "map_pixels"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
+        if not 1 <= self.jpeg_quality <= 100:
+            raise ConfigError(f"jpeg_quality must be in [1, 100], got {self.jpeg_quality}")
+
+
+@dataclass
+class _Stream:
+    """One output file: its stream, where it is being written, and what the blueprint must show."""
+
+    rec: rr.RecordingStream
+    tmp: Path
+    path: Path
+    runs: list[str] = field(default_factory=list)
+    plots: list[str] = field(default_factory=lambda: ["coverage", "explored_m2"])
+    bounds: tuple[np.ndarray, np.ndarray] | None = None  # of the scene, for the 3D view's eye
+
+
+class Recording:
+    """One ``.rrd`` per scene (``out`` itself for one scene, ``{stem}_{scene}.rrd`` for several).
+
+    Use as a context manager: on success the blueprint is sent and each file renamed into
+    place; on an error the partial files are removed.
+    """
+
+    def __init__(self, out: str | Path, config: RecordConfig = RecordConfig(), per_scene: bool = False):
+        self.out = Path(out)
+        if self.out.suffix != ".rrd":
+            raise ConfigError(f"recording path {self.out} must end in .rrd (e.g. --out run.rrd)")
+        self.config = config
+        self.per_scene = per_scene
+        self._streams: dict[Path, _Stream] = {}
+        self._labels: set[str] = set()
+
+    def __enter__(self) -> "Recording":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+            return
+        for s in self._streams.values():
+            s.rec.disconnect()
+            s.tmp.unlink(missing_ok=True)
+
+    def stream(self, scene: Path) -> _Stream:
+        if scene not in self._streams:
+            path = self.out.with_stem(f"{self.out.stem}_{scene.parent.name}") if self.per_scene else self.out
+            path.parent.mkdir(parents=True, exist_ok=True)
+            rec = rr.RecordingStream("eme_nav", recording_id=f"eme_nav-{path.stem}")
+            tmp = path.with_name(path.name + ".tmp")
+            rec.save(tmp)
+            self._streams[scene] = _Stream(rec, tmp, path)
+        return self._streams[scene]
+
+    def observer(self, label: str, bonus: Bonus | None = None, encoder: EncoderConfig | None = None) -> "RerunObserver":
+        """An observer logging one method under ``label`` (letters, digits, ``-``, ``_``; unique)."""
+        if not re.fullmatch(r"[A-Za-z0-9_-]+", label):
+            raise ConfigError(f"--label {label!r}: use letters, digits, '-' and '_' only (it becomes an entity path)")
+        if label in self._labels:
+            raise ConfigError(f"--label {label!r} is used twice: give each method its own --label")
+        self._labels.add(label)
+        return RerunObserver(self, label, bonus, encoder)
+
+    def close(self) -> list[Path]:
+        """Send each file's blueprint, finish writing and move it into place; returns the paths."""
+        paths = []
+        for s in self._streams.values():
+            s.rec.send_blueprint(rl.blueprint(s.runs, s.plots, s.bounds))
+            s.rec.flush()
+            s.rec.disconnect()
+            os.replace(s.tmp, s.path)
+            paths.append(s.path)
+        return paths
+
+    @property
+    def paths(self) -> list[Path]:
+        """The files this recording writes (complete once the ``with`` block has left)."""
+        return [s.path for s in self._streams.values()]
+
+
+class RerunObserver:
+    """Logs one method's episodes of a scene (the agents of one vector env) step by step."""
+
+    def __init__(self, recording: Recording, label: str, bonus: Bonus | None, encoder: EncoderConfig | None):
+        self.recording, self.label, self.bonus, self.encoder = recording, label, bonus, encoder
+        self.config = recording.config
+
+    def begin(self, scene: Path, env: ExploreVectorEnv, obs: dict[str, np.ndarray], info: dict) -> None:
+        cfg = self.config
+        self.s = self.recording.stream(scene)
+        rec = self.s.rec
+        sim = env.core.sim
+        self.world = sim.worlds[sim.agents[0].world]
+        if self.s.bounds is None:
+            floor = self.world.navmap.storeys[sim.agents[0].state.storey].floor_height
+            rl.log_scene(rec, self.world.scene, floor, cfg.mesh)
+            rl.log_categories(rec, self.world.scene.category_names)
+            self.s.bounds = self.world.scene.bounds
+        camera = replace(env.config.sim.camera, width=cfg.resolution, height=cfg.resolution)
+        self.renderer = self.world.renderer if camera == env.config.sim.camera else Renderer(self.world.scene, self.world.caster, camera)
+        self.runs = [f"{self.label}/ep{i}" for i in range(env.num_envs)]
+        self.colors = [rl.method_color(len(self.s.runs) + i) for i in range(env.num_envs)]  # its path and curves
+        for run, color in zip(self.runs, self.colors):
+            rl.log_camera(rec, f"world/{run}/agent", camera)
+            for plot in ("coverage", "explored_m2"):
+                rl.series_name(rec, f"plots/{plot}/{run}", run, color)
+        self.s.runs += self.runs
+        self.collisions: list[list[np.ndarray]] = [[] for _ in self.runs]
+        self.t = 0
+        self.x, self.poses, self.actions = [], [], []  # the bonus's inputs (half precision: 500 steps stay small)
+        self._keep(obs)
+        self._log(env, info)
+
+    def step(self, env: ExploreVectorEnv, actions: np.ndarray, obs: dict[str, np.ndarray], info: dict) -> None:
+        self.t += 1
+        self._keep(obs, actions)
+        self._log(env, info)
+
+    def _keep(self, obs: dict[str, np.ndarray], actions: np.ndarray | None = None) -> None:
+        if self.bonus is None:
+            return
+        self.x.append(obs_to_tensor(obs, self.encoder).half())
+        self.poses.append(obs["pose"])
+        if actions is not None:
+            self.actions.append(np.asarray(actions))
+
+    def _log(self, env: ExploreVectorEnv, info: dict) -> None:
+        cfg, rec, t = self.config, self.s.rec, self.t
+        last = t == env.config.max_steps
+        rec.set_time(TIMELINE, sequence=t)
+        agents = env.core.sim.agents
+        for i, (run, a) in enumerate(zip(self.runs, agents)):
+            rl.log_pose(rec, f"world/{run}/agent", a.state.position, a.state.yaw_deg)
+            rl.log_path(rec, f"world/{run}/trajectory", np.array(a.path), self.colors[i])
+            if t > 0 and info["collision"][i]:
+                self.collisions[i].append(a.state.position.copy())
+                rl.log_points(rec, f"world/{run}/collisions", np.array(self.collisions[i]), _COLLISION_COLOR)
+            rec.log(f"plots/coverage/{run}", rr.Scalars(float(info["coverage"][i])))
+            rec.log(f"plots/explored_m2/{run}", rr.Scalars(float(info["explored_m2"][i])))
+        if t % cfg.every == 0 or last:
+            if self.world.tv_texture is not None and self.renderer is not self.world.renderer:  # the screen's current noise
+                self.renderer.set_texture(self.world.tv_texture, self.world.renderer.texture(self.world.tv_texture))
+            views = self.renderer.render(np.stack([a.state.position for a in agents]),
+                                         np.array([a.state.yaw_deg for a in agents]), rgb=True, semantic=True)
+            for i, run in enumerate(self.runs):
+                rl.log_views(rec, f"world/{run}/agent", views, i, cfg.jpeg_quality)
+        if t % cfg.map_every == 0 or last:
+            nav = self.world.navmap
+            for run, a in zip(self.runs, agents):
+                image = topdown_image(nav, a.state.storey, a.coverage.explored(0), np.array(a.path), nav.explorable_mask(a.start),
+                                      max_pixels=cfg.map_pixels)
+                rl.log_png(rec, f"map/{run}", image)
+
+    def end(self, env: ExploreVectorEnv) -> None:
+        """The bonus and its factors for every transition, one episode at a time (fresh episodic counts)."""
+        if self.bonus is None or not self.actions:
+            return
+        x = torch.stack(self.x).float()  # (T+1, N, C, H, W)
+        poses = torch.as_tensor(np.stack(self.poses))
+        actions = torch.as_tensor(np.stack(self.actions), dtype=torch.long)
+        steps = np.arange(1, len(actions) + 1)  # b_{t+1} belongs to the step that reached s_{t+1}
+        rec = self.s.rec
+        for i, run in enumerate(self.runs):
+            T = len(actions)
+            batch = Transitions(
+                x=x[:-1, i : i + 1], next_x=x[1:, i : i + 1], actions=actions[:, i : i + 1], rewards=torch.zeros(T, 1),
+                dones=torch.as_tensor(np.arange(T) == T - 1).unsqueeze(1),
+                episode_start=torch.as_tensor(np.arange(T) == 0).unsqueeze(1),
+                poses=poses[:-1, i : i + 1], next_poses=poses[1:, i : i + 1],
+            )
+            color = self.colors[i]
+            for name, values in self.bonus.terms(batch).items():
+                plot = name if name == "bonus" else f"bonus_{name}"
+                if plot not in self.s.plots:
+                    self.s.plots.append(plot)
+                rl.series_name(rec, f"plots/{plot}/{run}", run, color)
+                rec.send_columns(f"plots/{plot}/{run}", indexes=[rr.TimeColumn(TIMELINE, sequence=steps)],
+                                 columns=rr.Scalars.columns(scalars=values[:, 0].double().numpy()))
+        self.x, self.poses, self.actions = [], [], []
+
+
+def record(methods: list[tuple[str, str]], scene: str | Path, episodes: int, seed: int, out: str | Path,
+           steps: int = 500, labels: list[str] | None = None, config: RecordConfig = RecordConfig(),
+           progress: bool = True) -> dict:
+    """Record every method's ``episodes`` episodes of ``scene`` into ``out``; returns a summary.
+
+    ``methods`` are ``("checkpoint", path)`` or ``("agent", name)`` pairs in order; ``labels``
+    name them in the recording (default: the checkpoint's bonus, or the agent's name).
+    """
+    if not methods:
+        raise ConfigError("give at least one --checkpoint CKPT or --agent random|frontier to record")
+    if labels and len(labels) != len(methods):
+        raise ConfigError(f"{len(labels)} --label for {len(methods)} methods: give one --label per --checkpoint/--agent, in order")
+    paths = list_scenes(scene)
+    if len(paths) != 1:
+        raise ConfigError(f"--scene {scene} holds {len(paths)} scenes: record one scene (a scene folder or mesh file)")
+    agents = [make_agent(value if kind == "checkpoint" else None, value if kind == "agent" else None) for kind, value in methods]
+    if labels is None:
+        labels = [a.config.bonus if isinstance(a, PolicyAgent) else value for (a, _), (_, value) in zip(agents, methods)]
+        labels = [lab if labels.count(lab) == 1 else f"{lab}{labels[:k].count(lab)}" for k, lab in enumerate(labels)]
+    summary = {"methods": {}}
+    with Recording(out, config) as recording:
+        for (agent, env_config), label in zip(agents, labels):
+            bonus, encoder = None, None
+            if isinstance(agent, PolicyAgent):
+                bonus, encoder = agent.bonus(), agent.config.encoder_config()
+            else:  # reference agents act on any resolution: run them at the recorded one (no second cast)
+                camera = replace(env_config.sim.camera, width=config.resolution, height=config.resolution)
+                env_config = replace(env_config, sim=replace(env_config.sim, camera=camera))
+            observer = recording.observer(label, bonus, encoder)
+            result = evaluate(agent, paths[0], episodes, seed, env_config, progress=progress, episode_steps=steps,
+                              observer=observer)
+            summary["methods"][label] = result["overall"]
+    summary["path"] = str(Path(out))
+    summary["bytes"] = Path(out).stat().st_size
+    return summary
