@@ -357,7 +357,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo.set_defaults(func=cmd_demo)
 
     tr = sub.add_parser("train", help="reward-free PPO with an exploration bonus on training scenes")
-    tr.add_argument("--bonus", default="eme", help="none, eme, eme-static, eme-ep")
+    tr.add_argument("--bonus", default="eme", help="none, eme, eme-static, eme-ep, icm, rnd, ride, ride-noep, noveld, "
+                    "noveld-noep, e3b, liberty (docs/learning.md, docs/baselines.md)")
     tr.add_argument("--scenes", default="train", help="a split name, a folder of scenes, or a scene")
     tr.add_argument("--steps", type=int, default=100_000, help="environment steps over all envs")
     tr.add_argument("--envs", type=int, default=8)

@@ -70,3 +70,11 @@ def test_bad_methods_are_refused():
         replace(TINY, methods=("eme", "nope"))
     with pytest.raises(ConfigError, match="each method once"):
         replace(TINY, methods=("eme", "eme"))
+
+
+def test_cli_names_a_bad_method_without_a_traceback(tmp_path, capsys):
+    from eme_nav.cli import main
+
+    assert main(["bench", "explore", "--methods", "eme,nope", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "unknown method(s) nope" in err and "Traceback" not in err
