@@ -53,8 +53,8 @@ def test_a_rerun_only_runs_missing_jobs_and_refuses_other_settings(bench):
         run_benchmark(replace(TINY, steps=64), out, progress=False)
 
 
-def test_a_half_trained_run_resumes_from_its_checkpoint(tmp_path):
-    config = replace(TINY, methods=("eme",), steps=64)
+def test_a_half_trained_run_resumes_from_its_checkpoint_and_speeds_are_measured(tmp_path):
+    config = replace(TINY, methods=("eme",), steps=64, sps_rounds=1, sps_updates=1)
     run_benchmark(config, tmp_path, progress=False)
     run = tmp_path / "runs" / "eme" / "seed0"
     for name in ("train.json", "eval_clean.json", "eval_noisy.json"):  # as if killed after training
@@ -63,6 +63,9 @@ def test_a_half_trained_run_resumes_from_its_checkpoint(tmp_path):
     rows = (run / "metrics.csv").read_text().strip().splitlines()
     assert [r.split(",")[0] for r in rows[1:]] == ["1", "2"]  # resumed at the end: no update repeated
     assert summary["methods"]["eme"]["clean"]["coverage"]["mean"] > 0
+    row = summary["methods"]["eme"]  # side by side against plain PPO, in one process
+    assert row["sps"] > 0 and row["cost_vs_ppo"] > 0 and summary["ppo_sps"] > 0 and summary["env_only_sps"] > 0
+    assert "cost vs PPO" in (tmp_path / "summary.md").read_text()
 
 
 def test_bad_methods_are_refused():
