@@ -226,15 +226,16 @@ class _Part:
     visual: object
 
 
-def _object_node(graph, node: str) -> str:
+def _object_node(graph, node: str, geom) -> str:
     """The glTF node a geometry node stands for.
 
-    trimesh splits a node whose mesh has several primitives into child nodes named
-    ``{node}_{6 random characters}`` under the real node: those are one object, and their
-    random names must not leak into instance names.
+    trimesh splits a node whose mesh has several primitives into child nodes under the real
+    node (named ``{node}_{6 random characters}`` by trimesh 4, ``{node}_{counter}`` or the next
+    free name by trimesh 5) and marks their geometry ``from_gltf_primitive``: those children are
+    one object, and their made-up names must not leak into instance names.
     """
     parent = graph.transforms.parents.get(node)
-    if parent and parent != graph.base_frame and re.fullmatch(re.escape(parent) + r"_[0-9A-Za-z]{6}", node):
+    if parent and parent != graph.base_frame and geom.metadata.get("from_gltf_primitive"):
         return str(parent)
     return str(node)
 
@@ -254,7 +255,7 @@ def _flatten(loaded, path: Path) -> list[_Part]:
             f = np.asarray(geom.faces)
             if np.linalg.det(np.asarray(transform, np.float64)[:3, :3]) < 0:
                 f = f[:, ::-1]  # a mirroring node transform reverses the winding (glTF 2.0 §3.7.4)
-            parts.append(_Part(_object_node(loaded.graph, node), v, f, geom.visual))
+            parts.append(_Part(_object_node(loaded.graph, node, geom), v, f, geom.visual))
     if not parts:
         raise SceneError(f"{path} contains no triangles (point clouds and lines are not scenes): export the surfaces as triangles")
     return parts
