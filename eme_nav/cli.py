@@ -198,6 +198,8 @@ def cmd_eval(args) -> int:
         print(f"  {Path(scene).parent.name:<16} coverage {c['mean']:.3f} ± {c['std']:.3f}   explored {m['mean']:.1f} ± {m['std']:.1f} m²")
     c, m = result["overall"]["coverage"], result["overall"]["explored_m2"]
     print(f"  {'overall':<16} coverage {c['mean']:.3f} ± {c['std']:.3f}   explored {m['mean']:.1f} ± {m['std']:.1f} m²")
+    mix = result["overall"]["action_fractions"]
+    print("  actions          " + "  ".join(f"{name} {share:.0%}" for name, share in mix.items()))
     if args.out:
         out = Path(args.out)
         print(f"wrote {out / 'eval.json'}, maps in {out / 'maps'}, contact sheets in {out / 'sheets'}, plots in {out / 'coverage'}")

@@ -31,6 +31,7 @@ def test_every_method_trains_and_evaluates_clean_and_noisy(bench):
             assert 0 < row[name]["coverage"]["mean"] <= 1 and row[name]["explored_m2"]["mean"] > 0
             result = json.loads((out / "runs" / method / "seed0" / f"eval_{name}.json").read_text())
             assert result["noisy_tv"] is (name == "noisy") and result["overall"]["episodes"] == 1
+            assert row[name]["action_fractions"] == result["overall"]["action_fractions"]  # one seed: its own mix
         if method in BONUSES:
             assert row["kind"] == "learned" and row["run_sps"]["mean"] > 0
             assert len(row["curve"]["steps"]) == len(row["curve"]["mean"])

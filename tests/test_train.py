@@ -93,5 +93,10 @@ def test_eval_of_a_checkpoint_and_of_the_reference_agents(tmp_path, capsys):
         assert printed["overall"] == saved["overall"] and saved["overall"]["episodes"] == 2
         assert 0 < saved["overall"]["coverage"]["mean"] <= 1
         assert len(list((out / "maps").glob("*.png"))) == 2
+        assert all(sum(e["actions"].values()) == e["steps"] == 30 for e in saved["episodes"])
+        assert sum(saved["overall"]["action_fractions"].values()) == pytest.approx(1, abs=1e-3)
+        if who[-1] == "random":  # uniform over the three moves: 60 draws land near 1/3 each
+            mix = saved["overall"]["action_fractions"]
+            assert all(0.1 < mix[a] < 0.6 for a in ("move_forward", "turn_left", "turn_right")) and mix["stop"] == 0
     assert main(["eval", "--checkpoint", str(tmp_path / "missing.pt"), "--quiet"]) == 2
     assert "checkpoint not found" in capsys.readouterr().err

@@ -24,6 +24,7 @@ from eme_nav.env.vector import ExploreVectorEnv
 from eme_nav.errors import ConfigError
 from eme_nav.rl.encoder import obs_to_tensor
 from eme_nav.scene.catalog import list_scenes
+from eme_nav.sim.agent import ACTIONS
 from eme_nav.training.train import TrainConfig, build_policy, write_json_atomic
 from eme_nav.viz.plots import plot_curves
 from eme_nav.viz.sheets import contact_sheet
@@ -97,6 +98,7 @@ class Episode:
     explorable_m2: float
     steps: int
     collisions: int
+    actions: dict[str, int]  # how often each action was taken: a policy that spins shows here
     curve: list[float]  # coverage after each step (index 0: after the first view)
 
 
@@ -141,9 +143,14 @@ def evaluate(agent, scenes, episodes: int, seed: int, env_config: EnvConfig, out
             observer.begin(scene, env, obs, info)
         curves = [info["coverage"]]
         frames = [(0, obs["rgb"])]
+        agents = env.core.sim.agents
+        taken = np.zeros((len(agents), len(ACTIONS)), np.int64)
         for t in range(1, env_config.max_steps + 1):
             actions = agent.act(obs, info)
+            before = np.array([a.steps for a in agents])
             obs, _, _, _, info = env.step(actions)
+            moved = np.array([a.steps for a in agents]) > before  # agents whose episode had not ended
+            np.add.at(taken, (np.flatnonzero(moved), np.asarray(actions)[moved]), 1)
             if observer is not None:
                 observer.step(env, actions, obs, info)
             curves.append(info["coverage"])
@@ -156,9 +163,10 @@ def evaluate(agent, scenes, episodes: int, seed: int, env_config: EnvConfig, out
         if out is not None:
             plot_curves({f"episode {i}": c for i, c in enumerate(curves)}, out / "coverage" / f"{scene.parent.name}.png",
                         "step", "coverage ratio", f"coverage on {scene.parent.name}")
-        for i, a in enumerate(env.core.sim.agents):
+        for i, a in enumerate(agents):
             episodes_out.append(Episode(str(scene), i, float(info["coverage"][i]), float(info["explored_m2"][i]),
                                         float(info["explorable_m2"][i]), a.steps, a.collisions,
+                                        {name: int(taken[i, k]) for name, k in ACTIONS.items()},
                                         [round(float(c), 4) for c in curves[i]]))
             if out is not None:
                 nav = env.core.sim.worlds[a.world].navmap
@@ -187,9 +195,12 @@ def summarize(episodes: list[Episode]) -> dict:
             "episodes": sum(e.scene == s for e in episodes)}
         for s in scenes
     }
+    taken = {name: sum(e.actions[name] for e in episodes) for name in ACTIONS}
+    total = max(1, sum(taken.values()))
     return {
         "overall": {"coverage": _mean_std([e.coverage for e in episodes]),
-                    "explored_m2": _mean_std([e.explored_m2 for e in episodes]), "episodes": len(episodes)},
+                    "explored_m2": _mean_std([e.explored_m2 for e in episodes]), "episodes": len(episodes),
+                    "action_fractions": {name: round(n / total, 4) for name, n in taken.items()}},
         "per_scene": per_scene,
         "episodes": [asdict(e) for e in episodes],
     }
