@@ -16,7 +16,7 @@ import torch
 
 from eme_nav.bonus.registry import make_bonus
 from eme_nav.env.vector import ExploreVectorEnv
-from eme_nav.rl.storage import RolloutStorage
+from eme_nav.rl.storage import RolloutStorage, Transitions
 from eme_nav.sim.agent import ACTIONS
 from eme_nav.training.train import Rollout, TrainConfig
 
@@ -42,6 +42,22 @@ class _Uniform(torch.nn.Module):
         return action, torch.zeros(len(x)), torch.zeros(len(x)), torch.zeros(len(x), self.num_actions), hidden
 
 
+def random_rollouts(config: TrainConfig, scenes: str, envs: int, steps: int, count: int,
+                    seed: int) -> tuple[list[Transitions], _Uniform]:
+    """``count`` consecutive random-action rollouts of ``envs`` x ``steps`` with ``config``'s sensors,
+    and the uniform policy that took them."""
+    enc, res = config.encoder_config(), config.resolution
+    vec = ExploreVectorEnv(envs, scenes, config.env_config())
+    policy = _Uniform(int(vec.single_action_space.n))
+    rollout, generator = Rollout(vec, enc, seed, policy.initial_hidden(envs)), torch.Generator().manual_seed(seed)
+    batches = []
+    for _ in range(count):
+        storage = RolloutStorage(steps, envs, (enc.channels, res, res), policy.num_actions)
+        rollout.collect(policy, storage, generator)
+        batches.append(storage.transitions())
+    return batches, policy
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--checkpoint", required=True)
@@ -55,12 +71,9 @@ def main(argv: list[str] | None = None) -> int:
     enc, res, num_actions = config.encoder_config(), config.resolution, int(state["num_actions"])
     bonus = make_bonus(config.bonus, config.bonus_spec(num_actions, args.envs))
     bonus.load_state_dict(state["bonus"])
-    envs = ExploreVectorEnv(args.envs, args.scenes, config.env_config())
-    policy = _Uniform(num_actions)
-    storage = RolloutStorage(args.steps, args.envs, (enc.channels, res, res), num_actions)
-    Rollout(envs, enc, args.seed, policy.initial_hidden(args.envs)).collect(policy, storage, torch.Generator().manual_seed(args.seed))
-    terms = {k: v.numpy() for k, v in bonus.terms(storage.transitions()).items()}
-    actions = storage.actions.numpy()
+    batch = random_rollouts(config, args.scenes, args.envs, args.steps, 1, args.seed)[0][0]
+    terms = {k: v.numpy() for k, v in bonus.terms(batch).items()}
+    actions = batch.actions.numpy()
     names = {v: k for k, v in ACTIONS.items()}
     print(f"{config.bonus} bonus of {args.checkpoint}, {actions.size} random-action transitions in {args.scenes}")
     for a in range(num_actions):

@@ -13,47 +13,25 @@ times B to its output (randomised prior functions), two ways tried to keep ensem
 from __future__ import annotations
 
 import argparse
-import copy
 import sys
 
 import torch
 
-from bonus_by_action import _Uniform
+from bonus_by_action import random_rollouts
 from eme_nav.bonus.eme import EME, EMEConfig, RewardEnsemble
-from eme_nav.env.vector import ExploreVectorEnv
-from eme_nav.rl.storage import RolloutStorage
-from eme_nav.training.train import Rollout, TrainConfig
-
-
-def random_rollouts(scenes: str, count: int, seed: int, envs: int = 8):
-    config = TrainConfig(scenes=scenes)
-    enc, res = config.encoder_config(), config.resolution
-    vec = ExploreVectorEnv(envs, scenes, config.env_config())
-    policy = _Uniform(int(vec.single_action_space.n))
-    rollout, generator = Rollout(vec, enc, seed, policy.initial_hidden(envs)), torch.Generator().manual_seed(seed)
-    batches = []
-    for _ in range(count):
-        storage = RolloutStorage(128, envs, (enc.channels, res, res), policy.num_actions)
-        rollout.collect(policy, storage, generator)
-        batches.append(storage.transitions())
-    return batches, policy
+from eme_nav.training.train import TrainConfig
 
 
 class Variant(torch.nn.Module):
     """The ensemble with whitened inputs and/or a fixed random prior added to its output."""
 
-    def __init__(self, ensemble: RewardEnsemble, mean: torch.Tensor, std: torch.Tensor, whiten: bool, prior: float):
+    def __init__(self, ensemble: RewardEnsemble, prior_net: RewardEnsemble, mean: torch.Tensor, std: torch.Tensor,
+                 whiten: bool, prior: float):
         super().__init__()
         self.ensemble, self.k, self.whiten, self.beta = ensemble, ensemble.k, whiten, prior
         self.register_buffer("mean", mean)
         self.register_buffer("std", std)
-        self.prior = copy.deepcopy(ensemble).requires_grad_(False)
-        for m in self.prior.modules():
-            if isinstance(m, torch.nn.Conv2d):
-                m.reset_parameters()
-        for w in (self.prior.w1, self.prior.w2):
-            for i in range(self.k):
-                torch.nn.init.kaiming_uniform_(w.data[i].T, a=5**0.5)
+        self.prior = prior_net.requires_grad_(False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if self.whiten:
@@ -72,18 +50,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
     torch.manual_seed(args.seed)
-    train, policy = random_rollouts("train", args.train_rollouts + 1, args.seed)
-    test, _ = random_rollouts("test", 1, args.seed + 1)
-    bonus = EME(4, 64, 64, policy.num_actions, 8, EMEConfig(), seed=args.seed + 1)
+    config = TrainConfig()
+    train, policy = random_rollouts(config, "train", 8, 128, args.train_rollouts + 1, args.seed)
+    test = random_rollouts(config, "test", 8, 128, 1, args.seed + 1)[0][0]
+    shape = (config.encoder_config().channels, config.resolution, config.resolution)
+    bonus = EME(*shape, policy.num_actions, 8, EMEConfig(), seed=args.seed + 1)
     if args.whiten or args.prior:
         seen = torch.cat([t.flat("x") for t in train[:-1]])
-        bonus.rewards = Variant(bonus.rewards, seen.mean(0), seen.std(0).clamp_min(1e-3), args.whiten, args.prior)
+        torch.manual_seed(args.seed + 2)  # the prior: an ensemble initialised independently of the trained one
+        prior_net = RewardEnsemble(*shape, policy.num_actions, bonus.config.ensemble)
+        bonus.rewards = Variant(bonus.rewards, prior_net, seen.mean(0), seen.std(0).clamp_min(1e-3), args.whiten, args.prior)
         bonus.optimizer = torch.optim.Adam([*bonus.metric.parameters(), *bonus.rewards.ensemble.parameters()], lr=bonus.config.lr)
     for batch in train[:-1]:
         bonus.update(batch, policy)
     with torch.no_grad():
         zeta = {name: bonus.rewards.variance(b.flat("x"), b.flat("actions"))
-                for name, b in (("trained", train[-2]), ("fresh train", train[-1]), ("test", test[0]))}
+                for name, b in (("trained", train[-2]), ("fresh train", train[-1]), ("test", test))}
     ref = zeta["trained"].mean()
     qs = torch.tensor([0.1, 0.5, 0.9, 0.99])
     print(f"zeta after {args.train_rollouts} updates (whiten={args.whiten}, prior={args.prior}): "
