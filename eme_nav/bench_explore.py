@@ -50,6 +50,8 @@ class ExploreBenchConfig:
         episodes: evaluation episodes per test scene (run side by side), of ``episode_steps``.
         lr / entropy_coef: PPO overrides (``None``: the paper's Table 8, as every other setting).
         rollout_steps: PPO rollout length (128, Table 8; tiny benchmarks shorten it).
+        train_noisy_tv: train with the Noisy-TV screen in every training scene (the trap met
+            while learning); evaluation is run clean and with the screen either way.
         sps_rounds / sps_updates: the side-by-side speed measurement of every bonus (0 rounds
             skips it).
         workers: parallel processes for the jobs.
@@ -67,6 +69,7 @@ class ExploreBenchConfig:
     lr: float | None = None
     entropy_coef: float | None = None
     rollout_steps: int = 128
+    train_noisy_tv: bool = False
     sps_rounds: int = 1
     sps_updates: int = 2
     workers: int = 1
@@ -91,7 +94,8 @@ class ExploreBenchConfig:
                         entropy_coef=base.entropy_coef if self.entropy_coef is None else self.entropy_coef,
                         num_minibatches=min(base.num_minibatches, self.envs * self.rollout_steps // 2))
         return TrainConfig(scenes=self.train_scenes, bonus=method, total_steps=self.steps, num_envs=self.envs, seed=seed,
-                           resolution=self.resolution, episode_steps=self.episode_steps, ppo=ppo)
+                           resolution=self.resolution, episode_steps=self.episode_steps, noisy_tv=self.train_noisy_tv,
+                           ppo=ppo)
 
 
 def run_benchmark(config: ExploreBenchConfig, out: str | Path, progress: bool = True) -> dict:
@@ -129,7 +133,8 @@ def _check_same_config(config: ExploreBenchConfig, path: Path) -> None:
     if path.exists():
         saved = json.loads(path.read_text())
         keep = ("methods", "seeds", "workers", "extra", "sps_rounds", "sps_updates")  # may change between sessions
-        differs = [k for k in data if k not in keep and saved.get(k) != data[k]]
+        defaults = asdict(ExploreBenchConfig())  # a setting added since the file was written had its default
+        differs = [k for k in data if k not in keep and saved.get(k, defaults[k]) != data[k]]
         if differs:
             raise ConfigError(f"{path} was written with different {', '.join(differs)}; "
                               "resume with the same settings or use a new --out")
@@ -250,7 +255,7 @@ def summary_markdown(config: ExploreBenchConfig, summary: dict) -> str:
     c = config
     lines = [
         f"Held-out coverage after {c.steps:,} reward-free training steps ({c.envs} envs, {c.resolution}x{c.resolution} RGB-D) "
-        f"on `{c.train_scenes}`; evaluated on `{c.test_scenes}`, {c.episodes} episodes of {c.episode_steps} steps per scene; "
+        f"on `{c.train_scenes}`{' with the Noisy-TV screen on' if c.train_noisy_tv else ''}; evaluated on `{c.test_scenes}`, {c.episodes} episodes of {c.episode_steps} steps per scene; "
         f"mean ± std over {c.seeds} seeds (seed s trains with seed s and evaluates with eval seed s).",
         "",
         "| method | coverage | explored m² | Noisy-TV coverage | Noisy-TV m² | forward moves | train steps/s | cost vs PPO |",

@@ -163,7 +163,7 @@ def cmd_train(args) -> int:
     config = TrainConfig(scenes=args.scenes, bonus=args.bonus, total_steps=args.steps, num_envs=args.envs, seed=args.seed,
                          resolution=args.resolution, semantic=args.semantic, recurrent=args.recurrent, reward=args.reward,
                          checkpoint_every=args.checkpoint_every, max_scale=args.max_scale, bonus_coef=args.bonus_coef,
-                         episode_steps=args.episode_steps,
+                         episode_steps=args.episode_steps, noisy_tv=args.noisy_tv,
                          ppo=PPOConfig(num_steps=args.rollout_steps, lr=args.lr, entropy_coef=args.entropy_coef,
                                        epochs=args.epochs, num_minibatches=args.minibatches, clip=args.clip))
     ckpt = train(config, args.out, resume=args.resume, progress=not args.quiet)
@@ -283,7 +283,8 @@ def cmd_bench_explore(args) -> int:
     config = ExploreBenchConfig(methods=methods, seeds=args.seeds, steps=args.steps, envs=args.envs, resolution=args.resolution,
                                 train_scenes=args.train_scenes, test_scenes=args.test_scenes, episodes=args.episodes,
                                 episode_steps=args.episode_steps, lr=args.lr, entropy_coef=args.entropy_coef,
-                                rollout_steps=args.rollout_steps, sps_rounds=args.sps_rounds, workers=args.workers)
+                                rollout_steps=args.rollout_steps, train_noisy_tv=args.train_noisy_tv,
+                                sps_rounds=args.sps_rounds, workers=args.workers)
     run_benchmark(config, args.out, progress=not args.quiet)
     out = Path(args.out)
     print((out / "summary.md").read_text())
@@ -376,6 +377,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--max-scale", type=float, default=30.0, help="EME's M")
     tr.add_argument("--checkpoint-every", type=int, default=10, help="updates between checkpoints")
     tr.add_argument("--episode-steps", type=int, default=500, help="episode length")
+    tr.add_argument("--noisy-tv", action="store_true", help="train with the Noisy-TV screen in every scene (the curiosity trap)")
     tr.add_argument("--rollout-steps", type=int, default=128, help="PPO rollout length per env")
     defaults = PPOConfig()
     tr.add_argument("--lr", type=float, default=defaults.lr, help="Adam learning rate (paper: 7e-5)")
@@ -461,6 +463,8 @@ def build_parser() -> argparse.ArgumentParser:
     bx.add_argument("--lr", type=float, default=None, help="PPO learning rate (default: the paper's 7e-5)")
     bx.add_argument("--entropy-coef", type=float, default=None, help="PPO entropy bonus (default: the paper's 5e-5)")
     bx.add_argument("--rollout-steps", type=int, default=128)
+    bx.add_argument("--train-noisy-tv", action="store_true", help="train every method with the Noisy-TV screen on "
+                    "(evaluation is clean and Noisy-TV either way)")
     bx.add_argument("--sps-rounds", type=int, default=1, help="rounds of the side-by-side speed measurement (0: skip)")
     bx.add_argument("--workers", type=int, default=1, help="parallel processes")
     bx.add_argument("--quiet", action="store_true")

@@ -167,6 +167,18 @@ def test_icm_bonus_is_the_forward_error_and_falls_on_the_transitions_it_is_train
     assert icm.compute(batch).mean() < 0.5 * b.mean()
 
 
+def test_icm_bonus_ends_higher_on_new_states_than_on_the_ones_it_was_trained_on(seen, unseen):
+    # ICM first shrinks its shared features (the forward error falls everywhere); the inverse
+    # loss then spreads them again and the forward model only fits what it was trained on.
+    # 120 updates on these 96 transitions: unseen / trained = 4.7x, 17.9x, 6.8x for seeds 0, 1, 2.
+    icm = build("icm")
+    policy = ActorCritic(EncoderConfig(hidden=32), RES, RES, A)
+    for k in range(120):
+        icm.update(seen[k % 2], policy)
+    trained = torch.cat([icm.compute(b).reshape(-1) for b in seen]).mean()
+    assert icm.compute(unseen).mean() > 2 * trained
+
+
 # ----------------------------------------------------------------------------- RIDE
 
 

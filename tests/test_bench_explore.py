@@ -82,3 +82,21 @@ def test_cli_names_a_bad_method_without_a_traceback(tmp_path, capsys):
     assert main(["bench", "explore", "--methods", "eme,nope", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "unknown method(s) nope" in err and "Traceback" not in err
+
+
+def test_training_with_the_noisy_tv_is_a_setting_of_the_benchmark(tmp_path):
+    config = replace(TINY, methods=("icm", "random"), train_noisy_tv=True)
+    summary = run_benchmark(config, tmp_path, progress=False)
+    trained = json.loads((tmp_path / "runs" / "icm" / "seed0" / "config.json").read_text())
+    assert trained["noisy_tv"] is True and summary["config"]["train_noisy_tv"] is True
+    clean = json.loads((tmp_path / "runs" / "icm" / "seed0" / "eval_clean.json").read_text())
+    assert clean["noisy_tv"] is False  # evaluation sets the screen itself
+    assert "with the Noisy-TV screen on" in (tmp_path / "summary.md").read_text()
+    with pytest.raises(ConfigError, match="different train_noisy_tv"):
+        run_benchmark(replace(config, train_noisy_tv=False), tmp_path, progress=False)
+    # a benchmark written before the setting existed trained without the screen
+    saved = json.loads((tmp_path / "benchmark.json").read_text())
+    del saved["train_noisy_tv"]
+    (tmp_path / "benchmark.json").write_text(json.dumps(saved))
+    with pytest.raises(ConfigError, match="different train_noisy_tv"):
+        run_benchmark(config, tmp_path, progress=False)

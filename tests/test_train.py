@@ -100,3 +100,33 @@ def test_eval_of_a_checkpoint_and_of_the_reference_agents(tmp_path, capsys):
             assert all(0.1 < mix[a] < 0.6 for a in ("move_forward", "turn_left", "turn_right")) and mix["stop"] == 0
     assert main(["eval", "--checkpoint", str(tmp_path / "missing.pt"), "--quiet"]) == 2
     assert "checkpoint not found" in capsys.readouterr().err
+
+
+def test_training_with_the_noisy_tv_and_evaluation_choosing_its_own_screen(tmp_path):
+    run = tmp_path / "run"
+    assert main(["train", "--bonus", "icm", "--scenes", "scenes/train/train_000", "--steps", "32", "--envs", "2",
+                 "--rollout-steps", "16", "--episode-steps", "24", "--noisy-tv", "--quiet", "--out", str(run)]) == 0
+    config = TrainConfig.from_json(json.loads((run / "config.json").read_text()))
+    assert config.noisy_tv and config.env_config().sim.noisy_tv  # what train() builds its envs from
+
+    from eme_nav.training.evaluate import PolicyAgent, evaluate
+
+    class Screens:  # which worlds of each evaluated scene hold a Noisy-TV screen
+        def __init__(self):
+            self.seen: list[bool] = []
+
+        def begin(self, scene, env, obs, info):
+            self.seen += [w.tv_texture is not None for w in env.core.sim.worlds]
+
+        def step(self, env, actions, obs, info):
+            pass
+
+        def end(self, env):
+            pass
+
+    agent = PolicyAgent(run / "ckpt.pt")
+    for noisy in (False, True):
+        screens = Screens()
+        result = evaluate(agent, "scenes/test/test_000", 1, 0, agent.config.env_config(), progress=False,
+                          episode_steps=8, noisy_tv=noisy, observer=screens)
+        assert screens.seen == [noisy] and result["noisy_tv"] is noisy

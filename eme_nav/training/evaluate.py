@@ -119,7 +119,8 @@ def evaluate(agent, scenes, episodes: int, seed: int, env_config: EnvConfig, out
              observer: EpisodeObserver | None = None, sheet_every: int = 50) -> dict:
     """Per-scene and overall coverage ratio and explored m² (mean ± std over episodes).
 
-    With ``out``: ``eval.json``; per episode a top-down map (``maps/``) and a contact sheet of
+    ``noisy_tv`` puts the Noisy-TV screen in every scene; without it the scenes are clean, also
+    for a policy trained with the screen on. With ``out``: ``eval.json``; per episode a top-down map (``maps/``) and a contact sheet of
     every ``sheet_every``-th RGB frame (``sheets/``); per scene a coverage-over-time plot
     (``coverage/``).
     """
@@ -129,8 +130,8 @@ def evaluate(agent, scenes, episodes: int, seed: int, env_config: EnvConfig, out
         raise ConfigError(f"sheet_every must be >= 1, got {sheet_every}")
     if episode_steps is not None:
         env_config = replace(env_config, max_steps=episode_steps)
-    if noisy_tv:
-        env_config = replace(env_config, sim=replace(env_config.sim, noisy_tv=True))
+    # the screen is on exactly when asked, whatever the checkpoint was trained with
+    env_config = replace(env_config, sim=replace(env_config.sim, noisy_tv=noisy_tv))
     paths = list_scenes(scenes)
     out = Path(out) if out is not None else None
     episodes_out: list[Episode] = []

@@ -53,6 +53,9 @@ class TrainConfig:
         normalize_bonus: divide the bonus by the running std of its discounted return.
         max_scale: EME's M.
         episode_steps: episode length (Habitat's 500).
+        noisy_tv: put the Noisy-TV screen (:mod:`eme_nav.sim.noisy_tv`) in every training scene,
+            so that a bonus which rewards unpredictable pixels meets its trap while it learns.
+            Evaluation decides for itself whether the screen is on.
         checkpoint_every: updates between checkpoints (one is always written at the end).
         preload_scenes: load every training scene before the first rollout (no stalls later;
             turn off for splits too large to hold in memory at once).
@@ -72,6 +75,7 @@ class TrainConfig:
     normalize_bonus: bool = True
     max_scale: float = 30.0
     episode_steps: int = 500
+    noisy_tv: bool = False
     checkpoint_every: int = 10
     preload_scenes: bool = True
     ppo: PPOConfig = field(default_factory=PPOConfig)
@@ -103,7 +107,7 @@ class TrainConfig:
 
     def env_config(self) -> EnvConfig:
         camera = CameraConfig(width=self.resolution, height=self.resolution)
-        return EnvConfig(sim=SimConfig(camera=camera), max_steps=self.episode_steps, semantic=self.semantic, reward=self.reward)
+        return EnvConfig(sim=SimConfig(camera=camera, noisy_tv=self.noisy_tv), max_steps=self.episode_steps, semantic=self.semantic, reward=self.reward)
 
     def encoder_config(self) -> EncoderConfig:
         return EncoderConfig(semantic=self.semantic)
