@@ -164,6 +164,24 @@ def _table(r: dict) -> str:
     return "\n".join(lines)
 
 
+def ppo_update_flops(config, num_actions: int) -> float:
+    """Floating-point operations of one PPO update of ``config`` (every epoch's forward and
+    backward passes over the whole rollout), counted by torch on one minibatch and scaled."""
+    import torch
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from eme_nav.training.train import build_policy
+
+    ppo = config.ppo
+    size = config.num_envs * ppo.num_steps // ppo.num_minibatches
+    policy = build_policy(config, num_actions)
+    x = torch.zeros(size, config.encoder_config().channels, config.resolution, config.resolution)
+    with FlopCounterMode(display=False) as counter:
+        logits, value, _ = policy(x, policy.initial_hidden(size), torch.zeros(size, dtype=torch.bool))
+        (logits.logsumexp(-1).mean() + value.mean()).backward()
+    return float(counter.get_total_flops()) * ppo.epochs * ppo.num_minibatches
+
+
 def bench_train(scenes: str = "train", envs: int = 8, resolution: int = 64, updates: int = 3, rounds: int = 2,
                 seed: int = 0, bonuses: tuple[str, ...] = ("none", "eme")) -> dict:
     """Steps/s of the environment alone (random actions), PPO, and PPO + each bonus, side by side.
@@ -213,6 +231,12 @@ def bench_train(scenes: str = "train", envs: int = 8, resolution: int = 64, upda
             result[f"{bonus}_vs_env_only"] = round(sps[bonus] / sps["env_only"], 3)
             result[f"{bonus}_cost_vs_ppo"] = round(sps["none"] / sps[bonus], 3)
     result["ppo_vs_env_only"] = round(sps["none"] / sps["env_only"], 3)
+    # how far the learner is from leaving room for 0.5x env-only: its arithmetic and its rate
+    flops = ppo_update_flops(config, int(vec.single_action_space.n))
+    result["ppo_update_gflop"] = round(flops / 1e9, 2)
+    if "none" in bonuses:
+        result["ppo_update_gflop_per_s"] = round(flops / 1e9 / result["seconds_per_update"]["none"]["time_ppo_s"], 1)
+    result["env_only_seconds_per_update"] = round(per_update / sps["env_only"], 3)
     lines = [f"{envs} envs, {resolution}x{resolution} RGB-D, scenes {scenes}, {rounds} rounds x {updates} updates",
              "| variant | steps/s | rollout s | bonus compute s | PPO update s | bonus update s |", "|---|---|---|---|---|---|",
              f"| env only (random actions) | {sps['env_only']:.0f} | | | | |"]
@@ -221,5 +245,9 @@ def bench_train(scenes: str = "train", envs: int = 8, resolution: int = 64, upda
         label = "PPO" if bonus == "none" else f"PPO + {bonus}"
         lines.append(f"| {label} | {sps[bonus]:.0f} | {b['time_rollout_s']} | {b['time_bonus_compute_s']} | "
                      f"{b['time_ppo_s']} | {b['time_bonus_update_s']} |")
+    lines.append(f"PPO update: {result['ppo_update_gflop']} GFLOP per {per_update:,} steps"
+                 + (f" at {result['ppo_update_gflop_per_s']} GFLOP/s" if "ppo_update_gflop_per_s" in result else "")
+                 + f"; the environment alone takes {result['env_only_seconds_per_update']} s for those steps, "
+                 "so 0.5x env-only leaves that much again for the policy, the update and the bonus together")
     result["table"] = "\n".join(lines)
     return result

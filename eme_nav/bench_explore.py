@@ -215,6 +215,9 @@ def summarize(config: ExploreBenchConfig, out: Path) -> dict:
             row[name] = {"coverage": _mean_std([e["overall"]["coverage"]["mean"] for e in evals]),
                          "explored_m2": _mean_std([e["overall"]["explored_m2"]["mean"] for e in evals]),
                          "per_seed": [e["overall"]["coverage"]["mean"] for e in evals]}
+            screens = [e["overall"].get("screen_in_view") for e in evals]
+            if name == "noisy" and all(screens):  # evaluations written before it was measured have none
+                row[name]["screen_in_view"] = _mean_std([sc["mean"] for sc in screens])
             mixes = [e["overall"].get("action_fractions") for e in evals]
             if all(mixes):  # evaluations written before action counts existed have none
                 row[name]["action_fractions"] = {a: round(float(np.mean([mx[a] for mx in mixes])), 4) for a in mixes[0]}
@@ -255,19 +258,25 @@ def summary_markdown(config: ExploreBenchConfig, summary: dict) -> str:
     c = config
     lines = [
         f"Held-out coverage after {c.steps:,} reward-free training steps ({c.envs} envs, {c.resolution}x{c.resolution} RGB-D) "
-        f"on `{c.train_scenes}`{' with the Noisy-TV screen on' if c.train_noisy_tv else ''}; evaluated on `{c.test_scenes}`, {c.episodes} episodes of {c.episode_steps} steps per scene; "
-        f"mean ± std over {c.seeds} seeds (seed s trains with seed s and evaluates with eval seed s).",
+        f"on `{c.train_scenes}`{' with the Noisy-TV screen on' if c.train_noisy_tv else ''}; "
+        f"evaluated on `{c.test_scenes}`, {c.episodes} episodes of {c.episode_steps} steps per scene; "
+        f"mean ± std over {c.seeds} seeds (seed s trains with seed s and evaluates with eval seed s). "
+        "Noisy-TV in view: the share of evaluation steps with the screen in sight.",
         "",
-        "| method | coverage | explored m² | Noisy-TV coverage | Noisy-TV m² | forward moves | train steps/s | cost vs PPO |",
-        "|---|---|---|---|---|---|---|---|",
+        "| method | coverage | explored m² | Noisy-TV coverage | Noisy-TV m² | Noisy-TV in view | forward moves | train steps/s "
+        "| cost vs PPO |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for m, r in summary["methods"].items():
         speed = f"{r['sps']:.0f}" if "sps" in r else "—"
         cost = f"{r['cost_vs_ppo']:.2f}x" if r.get("cost_vs_ppo") else "—"
         mix = r["clean"].get("action_fractions")
         forward = f"{mix['move_forward']:.0%}" if mix else "—"
+        screen = r["noisy"].get("screen_in_view")
+        in_view = f"{screen['mean']:.0%} ± {screen['std']:.0%}" if screen else "—"
         lines.append(f"| {m} | {_pm(r['clean']['coverage'])} | {_pm(r['clean']['explored_m2'], 1)} | "
-                     f"{_pm(r['noisy']['coverage'])} | {_pm(r['noisy']['explored_m2'], 1)} | {forward} | {speed} | {cost} |")
+                     f"{_pm(r['noisy']['coverage'])} | {_pm(r['noisy']['explored_m2'], 1)} | {in_view} | {forward} | "
+                     f"{speed} | {cost} |")
     if summary.get("ppo_sps"):
         lines += ["", f"Training speed measured side by side in one process before the jobs: plain PPO "
                   f"{summary['ppo_sps']:.0f} steps/s, the environment alone {summary['env_only_sps']:.0f} steps/s."]

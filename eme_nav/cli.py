@@ -200,6 +200,9 @@ def cmd_eval(args) -> int:
     print(f"  {'overall':<16} coverage {c['mean']:.3f} ± {c['std']:.3f}   explored {m['mean']:.1f} ± {m['std']:.1f} m²")
     mix = result["overall"]["action_fractions"]
     print("  actions          " + "  ".join(f"{name} {share:.0%}" for name, share in mix.items()))
+    if "screen_in_view" in result["overall"]:
+        s = result["overall"]["screen_in_view"]
+        print(f"  Noisy-TV in view {s['mean']:.0%} ± {s['std']:.0%} of the steps")
     if args.out:
         out = Path(args.out)
         print(f"wrote {out / 'eval.json'}, maps in {out / 'maps'}, contact sheets in {out / 'sheets'}, plots in {out / 'coverage'}")

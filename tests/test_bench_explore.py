@@ -92,6 +92,8 @@ def test_training_with_the_noisy_tv_is_a_setting_of_the_benchmark(tmp_path):
     clean = json.loads((tmp_path / "runs" / "icm" / "seed0" / "eval_clean.json").read_text())
     assert clean["noisy_tv"] is False  # evaluation sets the screen itself
     assert "with the Noisy-TV screen on" in (tmp_path / "summary.md").read_text()
+    for row in summary["methods"].values():  # how much of the time the screen was in sight
+        assert 0 <= row["noisy"]["screen_in_view"]["mean"] <= 1 and "screen_in_view" not in row["clean"]
     with pytest.raises(ConfigError, match="different train_noisy_tv"):
         run_benchmark(replace(config, train_noisy_tv=False), tmp_path, progress=False)
     # a benchmark written before the setting existed trained without the screen

@@ -208,6 +208,13 @@ def test_noisy_tv_changes_every_step(two_rooms):
     assert not np.array_equal(frames[0], frames[1])
     assert frames[1].std() > 40  # noise, not a flat colour
 
+    # the coarse grid of rays that measures "screen in view" agrees with the rendered screen
+    sim = env.core.sim
+    obs, _ = env.reset(options={"position": stand, "yaw": yaw})
+    assert sim.screen_in_view()[0] == pytest.approx(mask.mean(), abs=0.03) and sim.screen_in_view()[0] > 0
+    obs, _ = env.reset(options={"position": stand, "yaw": yaw + 180})
+    assert not (obs["semantic"][..., 0] == tv).any() and sim.screen_in_view()[0] == 0
+
 
 @pytest.mark.skipif(not SHARED.exists(), reason="../shared/scenes is not beside the repo")
 def test_real_house_vector_env_runs():

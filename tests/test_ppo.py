@@ -151,3 +151,22 @@ def test_obs_to_tensor_scales_and_orders_channels():
     assert x.shape == (2, 3 + 1 + 4, 4, 4)
     assert torch.all(x[:, :3] == 1) and torch.all(x[:, 3] == 1)  # depth clipped at max_depth
     assert torch.all(x[:, 4 + 3] == 1) and torch.all(x[:, 4:7] == 0)
+
+
+def test_ppo_update_flops_count_every_epoch_and_minibatch_forward_and_backward():
+    from dataclasses import replace
+
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from eme_nav.bench import ppo_update_flops
+    from eme_nav.training.train import TrainConfig, build_policy
+
+    config = TrainConfig(num_envs=2, ppo=PPOConfig(num_steps=16, num_minibatches=4))
+    flops = ppo_update_flops(config, 3)
+    assert ppo_update_flops(replace(config, ppo=replace(config.ppo, epochs=4)), 3) == 2 * flops
+    policy = build_policy(config, 3)
+    with FlopCounterMode(display=False) as forward:  # one forward pass over the whole rollout
+        with torch.no_grad():
+            policy(torch.zeros(32, 4, 64, 64), policy.initial_hidden(32), torch.zeros(32, dtype=torch.bool))
+    per_epoch = flops / config.ppo.epochs
+    assert 2 * forward.get_total_flops() < per_epoch < 3.1 * forward.get_total_flops()  # backward ~2x forward

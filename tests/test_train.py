@@ -130,3 +130,7 @@ def test_training_with_the_noisy_tv_and_evaluation_choosing_its_own_screen(tmp_p
         result = evaluate(agent, "scenes/test/test_000", 1, 0, agent.config.env_config(), progress=False,
                           episode_steps=8, noisy_tv=noisy, observer=screens)
         assert screens.seen == [noisy] and result["noisy_tv"] is noisy
+        assert ("screen_in_view" in result["overall"]) is noisy
+        assert all((e["screen_in_view"] is None) is not noisy for e in result["episodes"])
+    share = result["overall"]["screen_in_view"]["mean"]
+    assert 0 <= share <= 1

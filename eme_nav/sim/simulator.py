@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from eme_nav.errors import ConfigError, NavigationError
-from eme_nav.render.camera import CameraConfig
+from eme_nav.render.camera import CameraConfig, world_rays
 from eme_nav.render.renderer import Renderer, Views
 from eme_nav.scene.accel import RayCaster
 from eme_nav.scene.load import LoadConfig, load_scene, release_freed_memory
@@ -52,8 +52,10 @@ class World:
         caster = RayCaster(scene.vertices, scene.faces)
         self.navmap: NavMap = build_navmap(scene.vertices, scene.faces, caster, config.nav, name=str(scene.path))
         self.tv_texture: int | None = None
+        self.tv_faces = np.zeros(0, np.int64)
         if config.noisy_tv:
             scene, self.tv_texture = add_noisy_tv(scene, self.navmap, caster, config.tv)
+            self.tv_faces = np.flatnonzero(scene.face_material == self.tv_texture)
             caster = RayCaster(scene.vertices, scene.faces)
         self.scene = scene
         self.caster = caster
@@ -194,6 +196,26 @@ class Simulator:
             if part is not None:
                 getattr(out, name)[idx] = part
         return out
+
+    def screen_in_view(self, samples: int = 24) -> np.ndarray:
+        """Per agent, the share of its view that shows the Noisy-TV screen (0 in worlds without one).
+
+        A ``samples``-wide grid of rays over the camera's field of view, cast in the agent's own
+        world: cheap next to the full render, and enough to tell an agent that keeps the screen
+        in sight (the trap) from one that passes it by.
+        """
+        camera = self.config.camera
+        coarse = replace(camera, width=samples, height=max(1, round(samples * camera.height / camera.width)))
+        share = np.zeros(self.num_agents)
+        for w, idx in self._groups().items():
+            world = self.worlds[w]
+            if world.tv_faces.size == 0:
+                continue
+            pos = np.stack([self.agents[i].state.position for i in idx])
+            yaw = np.array([self.agents[i].state.yaw_deg for i in idx])
+            face = world.caster.cast(world_rays(coarse, pos, yaw).reshape(-1, 6)).face.reshape(len(idx), -1)
+            share[idx] = np.isin(face, world.tv_faces).mean(1)
+        return share
 
     def _groups(self, agents: np.ndarray | None = None) -> dict[int, np.ndarray]:
         """Agent indices per world, so each world renders its agents in one call."""

@@ -100,6 +100,7 @@ class Episode:
     collisions: int
     actions: dict[str, int]  # how often each action was taken: a policy that spins shows here
     curve: list[float]  # coverage after each step (index 0: after the first view)
+    screen_in_view: float | None = None  # with the Noisy-TV: share of steps with the screen in sight
 
 
 def make_agent(checkpoint: str | Path | None, agent: str | None):
@@ -146,12 +147,15 @@ def evaluate(agent, scenes, episodes: int, seed: int, env_config: EnvConfig, out
         frames = [(0, obs["rgb"])]
         agents = env.core.sim.agents
         taken = np.zeros((len(agents), len(ACTIONS)), np.int64)
+        screen_steps = np.zeros(len(agents), np.int64)
         for t in range(1, env_config.max_steps + 1):
             actions = agent.act(obs, info)
             before = np.array([a.steps for a in agents])
             obs, _, _, _, info = env.step(actions)
             moved = np.array([a.steps for a in agents]) > before  # agents whose episode had not ended
             np.add.at(taken, (np.flatnonzero(moved), np.asarray(actions)[moved]), 1)
+            if noisy_tv:
+                screen_steps += moved & (env.core.sim.screen_in_view() > 0)
             if observer is not None:
                 observer.step(env, actions, obs, info)
             curves.append(info["coverage"])
@@ -168,7 +172,8 @@ def evaluate(agent, scenes, episodes: int, seed: int, env_config: EnvConfig, out
             episodes_out.append(Episode(str(scene), i, float(info["coverage"][i]), float(info["explored_m2"][i]),
                                         float(info["explorable_m2"][i]), a.steps, a.collisions,
                                         {name: int(taken[i, k]) for name, k in ACTIONS.items()},
-                                        [round(float(c), 4) for c in curves[i]]))
+                                        [round(float(c), 4) for c in curves[i]],
+                                        round(screen_steps[i] / max(1, a.steps), 4) if noisy_tv else None))
             if out is not None:
                 nav = env.core.sim.worlds[a.world].navmap
                 image = topdown_image(nav, a.state.storey, a.coverage.explored(0), np.array(a.path), nav.explorable_mask(a.start))
@@ -198,10 +203,13 @@ def summarize(episodes: list[Episode]) -> dict:
     }
     taken = {name: sum(e.actions[name] for e in episodes) for name in ACTIONS}
     total = max(1, sum(taken.values()))
+    overall = {"coverage": _mean_std([e.coverage for e in episodes]),
+               "explored_m2": _mean_std([e.explored_m2 for e in episodes]), "episodes": len(episodes),
+               "action_fractions": {name: round(n / total, 4) for name, n in taken.items()}}
+    if all(e.screen_in_view is not None for e in episodes):
+        overall["screen_in_view"] = _mean_std([e.screen_in_view for e in episodes])
     return {
-        "overall": {"coverage": _mean_std([e.coverage for e in episodes]),
-                    "explored_m2": _mean_std([e.explored_m2 for e in episodes]), "episodes": len(episodes),
-                    "action_fractions": {name: round(n / total, 4) for name, n in taken.items()}},
+        "overall": overall,
         "per_scene": per_scene,
         "episodes": [asdict(e) for e in episodes],
     }
