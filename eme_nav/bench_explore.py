@@ -216,7 +216,7 @@ def summarize(config: ExploreBenchConfig, out: Path) -> dict:
                          "explored_m2": _mean_std([e["overall"]["explored_m2"]["mean"] for e in evals]),
                          "per_seed": [e["overall"]["coverage"]["mean"] for e in evals]}
             screens = [e["overall"].get("screen_in_view") for e in evals]
-            if name == "noisy" and all(screens):  # evaluations written before it was measured have none
+            if all(screens):  # only Noisy-TV evaluations measure it (and none written before it existed)
                 row[name]["screen_in_view"] = _mean_std([sc["mean"] for sc in screens])
             mixes = [e["overall"].get("action_fractions") for e in evals]
             if all(mixes):  # evaluations written before action counts existed have none

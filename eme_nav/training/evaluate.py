@@ -120,8 +120,9 @@ def evaluate(agent, scenes, episodes: int, seed: int, env_config: EnvConfig, out
              observer: EpisodeObserver | None = None, sheet_every: int = 50) -> dict:
     """Per-scene and overall coverage ratio and explored m² (mean ± std over episodes).
 
-    ``noisy_tv`` puts the Noisy-TV screen in every scene; without it the scenes are clean, also
-    for a policy trained with the screen on. With ``out``: ``eval.json``; per episode a top-down map (``maps/``) and a contact sheet of
+    ``noisy_tv`` puts the Noisy-TV screen in every scene (and counts the steps it is in sight);
+    without it the scenes are clean, also for a policy trained with the screen on.
+    With ``out``: ``eval.json``; per episode a top-down map (``maps/``) and a contact sheet of
     every ``sheet_every``-th RGB frame (``sheets/``); per scene a coverage-over-time plot
     (``coverage/``).
     """
