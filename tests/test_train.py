@@ -134,3 +134,27 @@ def test_training_with_the_noisy_tv_and_evaluation_choosing_its_own_screen(tmp_p
         assert all((e["screen_in_view"] is None) is not noisy for e in result["episodes"])
     share = result["overall"]["screen_in_view"]["mean"]
     assert 0 <= share <= 1
+
+
+def test_training_at_128_pixels_with_the_coverage_reward_and_evaluating_at_that_size(tmp_path, capsys):
+    cfg = TrainConfig(bonus="eme", total_steps=2 * 2 * 16, resolution=128, reward="coverage", **TINY)
+    ckpt = train(cfg, tmp_path, progress=False)
+    log = rows(tmp_path)
+    assert all(float(r["extrinsic_reward_mean"]) > 0 for r in log)  # new m² seen: the coverage reward reaches PPO
+    free = train(TrainConfig(bonus="none", total_steps=2 * 16, **TINY), tmp_path / "free", progress=False)
+    assert all(float(r["extrinsic_reward_mean"]) == 0 for r in rows(free.parent))
+    assert main(["eval", "--checkpoint", str(ckpt), "--scenes", "scenes/test/test_000", "--episodes", "1", "--steps", "10",
+                 "--json", "--quiet"]) == 0
+    assert json.loads(capsys.readouterr().out)["overall"]["coverage"]["mean"] > 0
+
+
+def test_demo_writes_its_views_plots_maps_and_summary(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["demo", "--train-steps", "1024", "--episodes", "1", "--out", str(out)]) == 0
+    for name in ("first_rgb.png", "first_depth.png", "first_semantic.png", "coverage.png", "training.png", "topdown.png"):
+        assert (out / name).stat().st_size > 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["train_steps"] == 1024 and (out / "run" / "ckpt.pt").is_file()
+    for agent in ("eme", "random"):
+        assert 0 < summary[agent]["coverage"]["mean"] <= 1
+    assert "coverage on test_000" in capsys.readouterr().out

@@ -313,6 +313,7 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
             "episode_coverage": round(float(np.mean([c for c, _ in finished])), 4) if finished else float("nan"),
             "episode_explored_m2": round(float(np.mean([m for _, m in finished])), 3) if finished else float("nan"),
             "coverage_now": round(float(np.mean(info["coverage"])), 4),
+            "extrinsic_reward_mean": round(storage.rewards.mean().item(), 6),  # 0 in reward-free runs
             "bonus_raw_mean": round(raw_bonus.mean().item(), 6),
             "bonus_reward_mean": round((config.coef * scaled).mean().item(), 6),
             **{f"bonus_{k}": round(v, 6) for k, v in bonus.stats().items()},
