@@ -43,6 +43,23 @@ def _add_scene_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scale", default="auto", help="file units to metres, e.g. 0.001 for mm (default: detect)")
 
 
+def _add_hardware_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--device", default="auto", help="auto (CUDA when there is a GPU, else the CPU), cpu, cuda or cuda:N")
+    p.add_argument("--precision", default="fp32", choices=["fp32", "bf16"],
+                   help="bf16: convolutions under bfloat16 autocast (fast on GPUs and CPUs with AMX/AVX512-BF16)")
+    p.add_argument("--torch-threads", type=int, default=None,
+                   help="torch's threads in the learner's phases (default: every core; docs/benchmarks.md)")
+    p.add_argument("--rollout-threads", type=int, default=1,
+                   help="torch's threads while the environments step (default 1: the ray caster keeps the cores)")
+
+
+def _hardware(args):
+    from eme_nav.rl.hardware import Hardware
+
+    return Hardware(device=args.device, precision=args.precision, torch_threads=args.torch_threads,
+                    rollout_threads=args.rollout_threads)
+
+
 def _world(args, **sim_overrides):
     from eme_nav.sim.simulator import SimConfig, World
 
@@ -148,10 +165,10 @@ def cmd_render(args) -> int:
 
 
 def cmd_demo(args) -> int:
-    from eme_nav.demo import run_demo
+    from eme_nav.jobs.demo import run_demo
 
     run_demo(Path(args.out), train_steps=args.train_steps, episodes=args.episodes, seed=args.seed, scene=args.scene,
-             resume=args.resume)
+             resume=args.resume, hardware=_hardware(args))
     return 0
 
 
@@ -166,7 +183,7 @@ def cmd_train(args) -> int:
                          episode_steps=args.episode_steps, noisy_tv=args.noisy_tv,
                          ppo=PPOConfig(num_steps=args.rollout_steps, lr=args.lr, entropy_coef=args.entropy_coef,
                                        epochs=args.epochs, num_minibatches=args.minibatches, clip=args.clip))
-    ckpt = train(config, args.out, resume=args.resume, progress=not args.quiet)
+    ckpt = train(config, args.out, resume=args.resume, progress=not args.quiet, hardware=_hardware(args))
     print(f"wrote {ckpt}, {Path(args.out) / 'metrics.csv'}, {Path(args.out) / 'config.json'}, TensorBoard logs in {Path(args.out) / 'tb'}")
     return 0
 
@@ -176,7 +193,7 @@ def cmd_eval(args) -> int:
     from eme_nav.training.evaluate import PolicyAgent, evaluate, make_agent
     from eme_nav.training.record import Recording
 
-    agent, env_config = make_agent(args.checkpoint, args.agent)
+    agent, env_config = make_agent(args.checkpoint, args.agent, _hardware(args))
     if args.rerun is None:
         result = evaluate(agent, args.scenes, args.episodes, args.seed, env_config, out=args.out, progress=not args.quiet,
                           episode_steps=args.steps, noisy_tv=args.noisy_tv)
@@ -226,7 +243,7 @@ def cmd_record(args) -> int:
     t0 = time.perf_counter()
     config = RecordConfig(resolution=args.resolution, every=args.every, map_every=args.map_every)
     summary = record(args.methods or [], args.scene, args.episodes, args.seed, args.out, steps=args.steps,
-                     labels=args.label, config=config, progress=not args.quiet)
+                     labels=args.label, config=config, progress=not args.quiet, hardware=_hardware(args))
     for label, r in summary["methods"].items():
         c = r["coverage"]
         print(f"  {label:<16} coverage {c['mean']:.3f} ± {c['std']:.3f} over {r['episodes']} episodes")
@@ -263,7 +280,7 @@ def cmd_view(args) -> int:
 
 
 def cmd_bench_render(args) -> int:
-    from eme_nav.bench import bench_render
+    from eme_nav.jobs.bench_render import bench_render
 
     result = bench_render(args.scene, envs=args.envs, sizes=tuple(args.sizes), seconds=args.seconds, seed=args.seed)
     print(json.dumps(result, indent=2) if args.json else result["table"])
@@ -271,24 +288,37 @@ def cmd_bench_render(args) -> int:
 
 
 def cmd_bench_train(args) -> int:
-    from eme_nav.bench import bench_train
+    from eme_nav.jobs.bench_train import bench_train
 
+    policies = tuple(_thread_policy(t) for t in args.thread_policies) if args.thread_policies else None
     result = bench_train(args.scenes, envs=args.envs, resolution=args.resolution, updates=args.updates, rounds=args.rounds,
-                         seed=args.seed, bonuses=tuple(args.bonuses))
+                         seed=args.seed, bonuses=tuple(args.bonuses), hardware=_hardware(args),
+                         precisions=tuple(args.precisions) if args.precisions else None, thread_policies=policies,
+                         background_load=args.background_load)
     print(json.dumps(result, indent=2) if args.json else result["table"])
     return 0
 
 
+def _thread_policy(text: str) -> tuple[int, int]:
+    try:
+        rollout, learner = (int(v) for v in text.split("/"))
+    except ValueError:
+        raise ConfigError(f"--thread-policies takes ROLLOUT/LEARNER thread counts such as 1/2, got {text!r}") from None
+    if min(rollout, learner) < 1:
+        raise ConfigError(f"--thread-policies {text}: thread counts must be >= 1")
+    return rollout, learner
+
+
 def cmd_bench_explore(args) -> int:
-    from eme_nav.bench_explore import DEFAULT_METHODS, ExploreBenchConfig, run_benchmark
+    from eme_nav.jobs.bench_explore import DEFAULT_METHODS, ExploreBenchConfig, run_benchmark
 
     methods = DEFAULT_METHODS if args.methods is None else tuple(m.strip() for m in args.methods.split(",") if m.strip())
     config = ExploreBenchConfig(methods=methods, seeds=args.seeds, steps=args.steps, envs=args.envs, resolution=args.resolution,
                                 train_scenes=args.train_scenes, test_scenes=args.test_scenes, episodes=args.episodes,
                                 episode_steps=args.episode_steps, lr=args.lr, entropy_coef=args.entropy_coef,
-                                rollout_steps=args.rollout_steps, train_noisy_tv=args.train_noisy_tv,
+                                rollout_steps=args.rollout_steps, train_noisy_tv=args.train_noisy_tv, reward=args.reward,
                                 sps_rounds=args.sps_rounds, workers=args.workers)
-    run_benchmark(config, args.out, progress=not args.quiet)
+    run_benchmark(config, args.out, progress=not args.quiet, hardware=_hardware(args))
     out = Path(args.out)
     print((out / "summary.md").read_text())
     print(f"wrote {out / 'summary.json'}, {out / 'summary.md'}, {out / 'training_coverage.png'}, {out / 'heldout_clean.png'}, "
@@ -360,6 +390,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--resume", action="store_true", help="continue an interrupted demo's training run")
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--out", default="demo_out")
+    _add_hardware_args(demo)
     demo.set_defaults(func=cmd_demo)
 
     tr = sub.add_parser("train", help="reward-free PPO with an exploration bonus on training scenes")
@@ -391,6 +422,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--resume", action="store_true", help="continue from OUT/ckpt.pt with the same settings")
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
     tr.add_argument("--out", required=True)
+    _add_hardware_args(tr)
     tr.set_defaults(func=cmd_train)
 
     ev = sub.add_parser("eval", help="coverage of a checkpoint or a reference agent on (unseen) scenes")
@@ -407,6 +439,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", help="write eval.json, a top-down map and a contact sheet per episode, a coverage plot per scene")
     ev.add_argument("--rerun", metavar="PATH.rrd", help="also write a Rerun recording (one file per scene when several)")
     ev.add_argument("--label", help="the method's name in the recording (default: the bonus or agent name)")
+    _add_hardware_args(ev)
     ev.set_defaults(func=cmd_eval)
 
     rc = sub.add_parser("record", help="record episodes of one or more methods on one scene into a Rerun .rrd file")
@@ -422,6 +455,7 @@ def build_parser() -> argparse.ArgumentParser:
     rc.add_argument("--map-every", type=int, default=10, help="log the top-down map every k-th step")
     rc.add_argument("--quiet", action="store_true")
     rc.add_argument("--out", default="run.rrd")
+    _add_hardware_args(rc)
     rc.set_defaults(func=cmd_record, methods=[])
 
     vw = sub.add_parser("view", help="open a Rerun recording in the bundled viewer (or serve the web viewer)")
@@ -448,8 +482,14 @@ def build_parser() -> argparse.ArgumentParser:
     bt.add_argument("--updates", type=int, default=3, help="timed updates per run and round")
     bt.add_argument("--rounds", type=int, default=2)
     bt.add_argument("--bonuses", nargs="+", default=["none", "eme"])
+    bt.add_argument("--precisions", nargs="+", choices=["fp32", "bf16"], help="measure each bonus at each precision")
+    bt.add_argument("--thread-policies", nargs="+", metavar="R/L",
+                    help="measure each bonus under each ROLLOUT/LEARNER torch thread count, e.g. 1/2 2/2 1/1")
+    bt.add_argument("--background-load", type=int, default=0, metavar="K",
+                    help="K busy processes beside the measurement (the machine under load)")
     bt.add_argument("--seed", type=int, default=0)
     bt.add_argument("--json", action="store_true")
+    _add_hardware_args(bt)
     bt.set_defaults(func=cmd_bench_train)
 
     bx = bench.add_parser("explore", help="every method trained reward-free, evaluated on unseen (and Noisy-TV) scenes")
@@ -468,10 +508,13 @@ def build_parser() -> argparse.ArgumentParser:
     bx.add_argument("--rollout-steps", type=int, default=128)
     bx.add_argument("--train-noisy-tv", action="store_true", help="train every method with the Noisy-TV screen on "
                     "(evaluation is clean and Noisy-TV either way)")
+    bx.add_argument("--reward", default="none", choices=["none", "coverage"],
+                    help="training reward besides the bonus (default none: reward-free; coverage: new m² per step)")
     bx.add_argument("--sps-rounds", type=int, default=1, help="rounds of the side-by-side speed measurement (0: skip)")
     bx.add_argument("--workers", type=int, default=1, help="parallel processes")
     bx.add_argument("--quiet", action="store_true")
     bx.add_argument("--out", default="bench_explore")
+    _add_hardware_args(bx)
     bx.set_defaults(func=cmd_bench_explore)
 
     gen = sub.add_parser("generate", help="generate procedural MP3D-style houses (one, or the shipped splits)")

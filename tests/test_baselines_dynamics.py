@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from eme_nav.bonus.dynamics import DynamicsConfig, DynamicsModel
+from eme_nav.bonus.dynamics import DynamicsConfig
 from eme_nav.bonus.e3b import E3B, E3BConfig, rank_one_downdate
 from eme_nav.bonus.icm import ICM, ICMConfig
 from eme_nav.bonus.liberty import Liberty, LibertyConfig
@@ -78,8 +78,9 @@ def with_(batch: Transitions, **fields) -> Transitions:
 def test_successor_embeddings_use_the_terminal_observation_at_episode_ends(seen):
     batch = seen[0]
     assert batch.dones.any() and batch.episode_start[1:].any()  # an episode ends inside the rollout
-    model = DynamicsModel(4, RES, RES, A, SMALL)
-    z, z_next = model.successor_embeddings(batch)
+    bonus = build("icm")
+    model = bonus.model
+    z, z_next = bonus.successor_embeddings(batch)
     with torch.no_grad():
         direct = model.phi(batch.flat("next_x")).view(T, N, -1)
         assert torch.allclose(z_next, direct, atol=1e-5)
@@ -106,9 +107,8 @@ def test_bonus_is_finite_signed_as_defined_and_terms_carry_the_factors(seen, kin
 @pytest.mark.parametrize("kind", KINDS)
 def test_update_lowers_its_own_loss_on_a_fixed_batch(seen, kind):
     bonus = build(kind)
-    policy = ActorCritic(EncoderConfig(hidden=32), RES, RES, A)
     before = [p.clone() for p in bonus.parameters()]
-    losses = [bonus.update(seen[0], policy) for _ in range(8)]
+    losses = [bonus.update(seen[0]) for _ in range(8)]
     assert {"metric_loss", "inverse_loss"} <= set(losses[0])
     first, last = losses[0]["metric_loss"], np.mean([m["metric_loss"] for m in losses[-3:]])
     assert last < 0.9 * first, (first, last)
@@ -118,16 +118,15 @@ def test_update_lowers_its_own_loss_on_a_fixed_batch(seen, kind):
 @pytest.mark.parametrize("kind", KINDS)
 def test_checkpoint_round_trip_gives_identical_bonuses_and_updates(seen, kind):
     a = build(kind, seed=3)
-    policy = ActorCritic(EncoderConfig(hidden=32), RES, RES, A)
     a.compute(seen[0])
-    a.update(seen[0], policy)
+    a.update(seen[0])
     buf = io.BytesIO()
     torch.save(a.state_dict(), buf)
     buf.seek(0)
     b = build(kind, seed=4)
     b.load_state_dict(torch.load(buf, weights_only=False))
     assert torch.equal(a.compute(seen[1]), b.compute(seen[1]))  # episodic state carried too
-    assert a.update(seen[1], policy) == b.update(seen[1], policy)
+    assert a.update(seen[1]) == b.update(seen[1])
     assert torch.equal(a.compute(seen[0]), b.compute(seen[0]))
 
 
@@ -161,9 +160,8 @@ def test_icm_bonus_is_the_forward_error_and_falls_on_the_transitions_it_is_train
         pred, _ = icm.model.predict(icm.model.phi(x), a)
         expected = 0.5 * (pred - icm.model.phi(nx)).pow(2).sum(-1)
     assert torch.allclose(b.reshape(-1), expected, rtol=1e-4, atol=1e-6)
-    policy = ActorCritic(EncoderConfig(hidden=32), RES, RES, A)
     for _ in range(10):
-        icm.update(batch, policy)
+        icm.update(batch)
     assert icm.compute(batch).mean() < 0.5 * b.mean()
 
 
@@ -172,9 +170,8 @@ def test_icm_bonus_ends_higher_on_new_states_than_on_the_ones_it_was_trained_on(
     # loss then spreads them again and the forward model only fits what it was trained on.
     # 120 updates on these 96 transitions: unseen / trained = 4.7x, 17.9x, 6.8x for seeds 0, 1, 2.
     icm = build("icm")
-    policy = ActorCritic(EncoderConfig(hidden=32), RES, RES, A)
     for k in range(120):
-        icm.update(seen[k % 2], policy)
+        icm.update(seen[k % 2])
     trained = torch.cat([icm.compute(b).reshape(-1) for b in seen]).mean()
     assert icm.compute(unseen).mean() > 2 * trained
 
@@ -217,7 +214,7 @@ def test_e3b_matches_the_direct_inverse_resets_at_episode_start_and_carries_acro
         states: list[torch.Tensor] = []
         for batch, b in ((seen[0], b1), (seen[1], b2)):
             with torch.no_grad():
-                z, z_next = (m.double() for m in e3b.model.successor_embeddings(batch))
+                z, z_next = (m.double() for m in e3b.successor_embeddings(batch))
             for t in range(T):
                 if batch.episode_start[t, e]:
                     states = [z[t, e]]  # reset; the first state goes in without a bonus

@@ -117,12 +117,12 @@ def test_update_lowers_the_loss_and_the_bonus_on_trained_states_not_on_unseen_on
     bonus = RND(4, RES, RES, RNDConfig(proportion=1.0, lr=3e-4))
     batch = still(torch.cat([seen, seen[:N]]))
     target = {k: v.clone() for k, v in bonus.target.state_dict().items()}
-    bonus.update(batch, None)  # the statistics now hold these states
+    bonus.update(batch)  # the statistics now hold these states
     with torch.no_grad():
         loss0 = bonus.predictor_loss(batch.flat("next_x")).item()
     b0 = bonus.compute(batch).mean().item()
     novel0 = bonus.novelty(unseen).mean().item()
-    losses = [bonus.update(batch, None)["metric_loss"] for _ in range(12)]
+    losses = [bonus.update(batch)["metric_loss"] for _ in range(12)]
     with torch.no_grad():
         loss1 = bonus.predictor_loss(batch.flat("next_x")).item()
     b1 = bonus.compute(batch).mean().item()
@@ -167,7 +167,7 @@ def test_rollout_observations_are_every_state_once(rollout):
 @pytest.mark.parametrize("alpha", [0.5, 2.0])
 def test_noveld_is_the_clipped_novelty_difference_with_alpha(rollout, alpha):
     bonus = NovelD(4, RES, RES, N, NovelDConfig(alpha=alpha, episodic=False))
-    bonus.update(rollout, None)
+    bonus.update(rollout)
     with torch.no_grad():
         n_now = bonus.prediction_error(rollout.flat("x")).norm(dim=-1).view(T, N)
         n_next = bonus.prediction_error(rollout.flat("next_x")).norm(dim=-1).view(T, N)  # true successors
@@ -204,11 +204,11 @@ def test_noveld_pays_nothing_on_a_repeated_pose_and_noep_does(seen):
 def test_checkpoint_round_trip_gives_identical_bonuses_and_updates(rollout, other, name):
     a = make_bonus(name, spec())
     a.compute(rollout)
-    a.update(rollout, None)
+    a.update(rollout)
     state = a.state_dict()
     b = make_bonus(name, spec(seed=5))
     b.load_state_dict(state)
     assert torch.equal(a.normalizer.mean, b.normalizer.mean) and a.normalizer.count == b.normalizer.count
     assert torch.equal(a.compute(other), b.compute(other))  # (NovelD: the episodic counts too)
-    assert a.update(other, None) == b.update(other, None)  # optimizer and generator state
+    assert a.update(other) == b.update(other)  # optimizer and generator state
     assert torch.equal(a.compute(rollout), b.compute(rollout))

@@ -8,7 +8,7 @@ from dataclasses import replace
 import pytest
 
 from eme_nav.agents import AGENTS
-from eme_nav.bench_explore import ExploreBenchConfig, run_benchmark
+from eme_nav.jobs.bench_explore import ExploreBenchConfig, run_benchmark
 from eme_nav.bonus.registry import BONUSES
 from eme_nav.errors import ConfigError
 

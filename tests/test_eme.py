@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from eme_nav.bonus.counts import CountConfig, EpisodicCounter, pose_keys
-from eme_nav.bonus.eme import EME, EMEConfig, policy_kl, reward_gap
+from eme_nav.bonus.eme import EME, EMEConfig, policy_kl, reward_gap, zeta_scale
 from eme_nav.errors import ConfigError
 from eme_nav.render.camera import CameraConfig
 from eme_nav.rl.encoder import EncoderConfig, obs_to_tensor
@@ -101,9 +101,9 @@ def test_scale_factor_is_above_one_on_unseen_states_and_near_one_on_well_visited
         loss.backward()
         bonus.optimizer.step()
     with torch.no_grad():
-        bonus.zeta_mean = bonus.rewards.variance(seen, a).mean()  # the running mean after training on them
-        f_seen, _ = bonus.scale_factor(seen, a)
-        f_unseen, _ = bonus.scale_factor(unseen, a)
+        reference = bonus.zeta(seen, a).mean()  # the rollout's own mean: the ensemble trained on these states
+        f_seen = zeta_scale(bonus.zeta(seen, a), reference, bonus.config.max_scale)
+        f_unseen = zeta_scale(bonus.zeta(unseen, a), reference, bonus.config.max_scale)
     assert f_seen.median() == pytest.approx(1.0) and f_seen.mean() < 1.6
     assert f_unseen.mean() > 1.5 * f_seen.mean() and f_unseen.median() > 1.3
     assert f_unseen.max() > 5.0 and f_unseen.max() <= bonus.config.max_scale  # spans (1, M]
@@ -118,11 +118,31 @@ def test_raw_variance_alone_would_pin_the_factor_at_one(seen):
     assert torch.all(torch.clamp(zeta, 1.0, 30.0) == 1.0)
 
 
+def test_zeta_scale_puts_the_reference_at_one_and_k_times_it_at_min_k_m():
+    zeta = torch.tensor([0.5, 1.0, 2.0, 7.0, 100.0]) * 1e-5
+    assert zeta_scale(zeta, 1e-5, 30.0).tolist() == pytest.approx([1.0, 1.0, 2.0, 7.0, 30.0])
+
+
+def test_the_zeta_reference_is_the_scored_rollout_under_the_current_ensemble(seen):
+    """No lag: the factor's reference is this rollout's mean zeta, so about a third of the
+    transitions of a real rollout get a factor above 1 (a lagged, larger reference pins it at 1)."""
+    bonus = eme()
+    batch = _rollout(seen).transitions()
+    terms = bonus.terms(batch)
+    with torch.no_grad():
+        zeta = bonus.zeta(batch.flat("x"), batch.flat("actions"))
+    assert torch.allclose(terms["scale"].reshape(-1), zeta_scale(zeta, zeta.mean(), 30.0))
+    above = bonus.stats()["scale_above_one"]
+    assert 0.1 < above < 0.9 and above == pytest.approx((terms["scale"] > 1).float().mean().item())
+    assert bonus.stats()["zeta_raw"] == pytest.approx(zeta.mean().item(), rel=1e-5)
+
+
 def _rollout(x: torch.Tensor, t: int = 16, n: int = 2) -> RolloutStorage:
     s = RolloutStorage(t, n, tuple(x.shape[1:]), 3)
     s.x[:] = x[: t * n].view(t, n, *x.shape[1:])
     s.next_x[:-1] = s.x[1:]
     s.next_x[-1] = x[t * n : t * n + n]
+    s.logits[:] = torch.randn(t, n, 3, generator=torch.Generator().manual_seed(3))
     s.episode_start[0] = True
     s.poses[:, :, 0] = torch.arange(t).float()[:, None] * 0.25
     s.next_poses[:, :, 0] = s.poses[:, :, 0] + 0.25
@@ -136,15 +156,27 @@ def test_compute_equals_distance_times_factor_and_update_trains(seen):
     x, nx = storage.transitions().flat("x"), storage.transitions().flat("next_x")
     a = storage.transitions().flat("actions")
     with torch.no_grad():
-        expected = bonus.distance(x, nx) * bonus.scale_factor(x, a)[0]
+        zeta = bonus.zeta(x, a)
+        expected = bonus.distance(x, nx) * zeta_scale(zeta, zeta.mean(), bonus.config.max_scale)
     assert torch.allclose(b.reshape(-1), expected, rtol=1e-4)
     assert (b >= 0).all() and torch.isfinite(b).all()
-    policy = ActorCritic(EncoderConfig(hidden=32), RES, RES, 3)
     before = [p.clone() for p in bonus.metric.parameters()]
-    metrics = bonus.update(storage.transitions(), policy)
-    assert set(metrics) == {"metric_loss", "reward_loss", "zeta_mean"}
+    metrics = bonus.update(storage.transitions())
+    assert set(metrics) == {"metric_loss", "reward_loss"}
     assert any(not torch.equal(p0, p1) for p0, p1 in zip(before, bonus.metric.parameters()))
-    assert torch.isfinite(bonus.zeta_mean)
+
+
+def test_the_update_reuses_the_zeta_of_compute_and_matches_recomputing_it(seen):
+    """zeta is computed once per rollout: the update's Eq. 9 targets use the value compute kept,
+    which equals what a fresh pass would give (the ensemble does not move during the metric steps)."""
+    storage = _rollout(seen)
+    fresh, reusing = eme(), eme()
+    batch = storage.transitions()
+    reusing.compute(batch)
+    assert reusing.kept(batch, "zeta") is not None and fresh.kept(batch, "zeta") is None
+    assert fresh.update(batch) == pytest.approx(reusing.update(batch), rel=1e-5)
+    for p, q in zip(fresh.parameters(), reusing.parameters()):
+        assert torch.allclose(p, q, atol=1e-6)
 
 
 def test_ablations_static_and_episodic(seen):

@@ -10,7 +10,8 @@ from eme_nav.env.vector import ExploreVectorEnv
 from eme_nav.errors import ConfigError
 from eme_nav.rl.encoder import EncoderConfig, obs_to_tensor
 from eme_nav.rl.policy import ActorCritic
-from eme_nav.rl.ppo import PPOBatch, PPOConfig, RewardNormalizer, RunningMeanStd, compute_gae, ppo_update
+from eme_nav.rl.normalize import RewardNormalizer, RunningMeanStd
+from eme_nav.rl.ppo import PPOBatch, PPOConfig, compute_gae, ppo_update
 from eme_nav.rl.storage import RolloutStorage
 from eme_nav.training.train import Rollout, TrainConfig, advantages_and_returns
 
@@ -158,7 +159,7 @@ def test_ppo_update_flops_count_every_epoch_and_minibatch_forward_and_backward()
 
     from torch.utils.flop_counter import FlopCounterMode
 
-    from eme_nav.bench import ppo_update_flops
+    from eme_nav.jobs.bench_train import ppo_update_flops
     from eme_nav.training.train import TrainConfig, build_policy
 
     config = TrainConfig(num_envs=2, ppo=PPOConfig(num_steps=16, num_minibatches=4))

@@ -18,7 +18,7 @@ from eme_nav.bonus.registry import make_bonus
 from eme_nav.env.vector import ExploreVectorEnv
 from eme_nav.rl.storage import RolloutStorage, Transitions
 from eme_nav.sim.agent import ACTIONS
-from eme_nav.training.train import Rollout, TrainConfig
+from eme_nav.training.train import Rollout, TrainConfig, load_checkpoint
 
 
 class _Uniform(torch.nn.Module):
@@ -66,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--envs", type=int, default=8)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
-    state = torch.load(args.checkpoint, weights_only=False)
+    state = load_checkpoint(args.checkpoint)
     config = TrainConfig.from_json(state["config"])
     enc, res, num_actions = config.encoder_config(), config.resolution, int(state["num_actions"])
     bonus = make_bonus(config.bonus, config.bonus_spec(num_actions, args.envs))

@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
         bonus.rewards = Variant(bonus.rewards, prior_net, seen.mean(0), seen.std(0).clamp_min(1e-3), args.whiten, args.prior)
         bonus.optimizer = torch.optim.Adam([*bonus.metric.parameters(), *bonus.rewards.ensemble.parameters()], lr=bonus.config.lr)
     for batch in train[:-1]:
-        bonus.update(batch, policy)
+        bonus.update(batch)
     with torch.no_grad():
         zeta = {name: bonus.rewards.variance(b.flat("x"), b.flat("actions"))
                 for name, b in (("trained", train[-2]), ("fresh train", train[-1]), ("test", test))}

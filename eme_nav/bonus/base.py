@@ -1,43 +1,53 @@
-"""The one small interface every exploration bonus implements.
+"""The one small interface every exploration bonus implements, and the base of the learned ones.
 
 The learner calls, once per rollout and in this order::
 
     b = bonus.compute(transitions)        # (T, N) bonus of each transition s_t -> s_{t+1}
     ... normalise b, add it to the reward, GAE, PPO update ...
-    metrics = bonus.update(transitions, policy)
+    metrics = bonus.update(transitions)
 
 ``compute`` runs without gradients and must not change the bonus's parameters; ``update``
-trains whatever the bonus learns. Normalisation and the bonus coefficient belong to the
-learner, so they are the same for every bonus. A bonus is an ``nn.Module``, so
-``state_dict``/``load_state_dict`` checkpoint it; extra non-tensor state goes through
-``get_extra_state``/``set_extra_state``.
+trains whatever the bonus learns. What a bonus needs of the policy travels in the rollout
+(``Transitions.logits``: the acting policy's logits), so no bonus depends on the policy's
+class. Normalisation and the bonus coefficient belong to the learner, so they are the same for
+every bonus. A bonus is an ``nn.Module``, so ``state_dict``/``load_state_dict`` checkpoint it;
+extra non-tensor state goes through ``get_extra_state``/``set_extra_state``.
+
+:class:`LearnedBonus` is everything a bonus with networks shares, so that a new one is only its
+maths: construction under its own seed, one CPU random generator (the same draws on every
+device), the optimizer step, checkpointing of optimizer and generator, no-grad evaluation in
+chunks, the rollout's successor states, and values computed in ``compute`` kept for ``update``.
+Device, memory format and precision come from :func:`eme_nav.rl.hardware.place`, like the policy's.
 """
 
 from __future__ import annotations
 
+import copy
+from contextlib import contextmanager
+from typing import Callable, Iterator, Sequence
+
 import torch
 from torch import nn
 
-from eme_nav.rl.policy import ActorCritic
 from eme_nav.rl.storage import Transitions
 
 
 class Bonus(nn.Module):
-    """Base class: subclasses set ``name`` and implement ``compute`` and ``update``."""
+    """Base class: subclasses set ``name`` and implement ``terms`` and ``update``."""
 
     name = "bonus"
 
     def compute(self, batch: Transitions) -> torch.Tensor:
-        raise NotImplementedError
-
-    def update(self, batch: Transitions, policy: ActorCritic) -> dict[str, float]:
-        raise NotImplementedError
+        return self.terms(batch)["bonus"]
 
     def terms(self, batch: Transitions) -> dict[str, torch.Tensor]:
         """The bonus of every transition and the factors it is the product of, each ``(T, N)``
         under its own name (``"bonus"`` always present), for recordings and plots. It advances
         episodic state exactly as ``compute`` does."""
-        return {"bonus": self.compute(batch)}
+        raise NotImplementedError
+
+    def update(self, batch: Transitions) -> dict[str, float]:
+        raise NotImplementedError
 
     def stats(self) -> dict[str, float]:
         """Statistics of the last ``compute`` (logged as ``bonus/...``)."""
@@ -49,8 +59,118 @@ class NoBonus(Bonus):
 
     name = "none"
 
-    def compute(self, batch: Transitions) -> torch.Tensor:
-        return torch.zeros(batch.shape)
+    def terms(self, batch: Transitions) -> dict[str, torch.Tensor]:
+        return {"bonus": torch.zeros(batch.shape, device=batch.device)}
 
-    def update(self, batch: Transitions, policy: ActorCritic) -> dict[str, float]:
+    def update(self, batch: Transitions) -> dict[str, float]:
         return {}
+
+
+class LearnedBonus(Bonus):
+    """A bonus with networks it trains.
+
+    Subclasses build their networks inside ``with self.seeded():``, set ``self.optimizer``,
+    and implement ``terms`` and ``update``; per-episode state that is not a buffer goes through
+    ``episodic_state`` / ``load_episodic_state``.
+    """
+
+    chunk = 512  # states per no-grad forward pass over a whole rollout
+
+    def __init__(self, seed: int = 0):
+        super().__init__()
+        self.seed = seed
+        self.generator = torch.Generator().manual_seed(seed)
+        self.optimizer: torch.optim.Optimizer | None = None
+        self._stats: dict[str, float] = {}
+        self._kept: tuple[Transitions, dict[str, torch.Tensor]] | None = None
+
+    @contextmanager
+    def seeded(self) -> Iterator[None]:
+        """Initialise networks from the bonus's own seed, leaving the global RNG as it was."""
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self.seed)
+            yield
+
+    @property
+    def device(self) -> torch.device:
+        return next(self.parameters()).device
+
+    # ----------------------------------------------------------------------------- evaluation
+
+    @torch.no_grad()
+    def chunked(self, fn: Callable[..., torch.Tensor], *xs: torch.Tensor) -> torch.Tensor:
+        """``fn(*xs)`` without gradients, ``chunk`` rows of every argument at a time."""
+        n = len(xs[0])
+        if n <= self.chunk:
+            return fn(*xs)
+        return torch.cat([fn(*(x[k : k + self.chunk] for x in xs)) for k in range(0, n, self.chunk)])
+
+    def successive(self, batch: Transitions, fn: Callable[[torch.Tensor], torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(fn(s_t), fn(s_{t+1}))``, each ``(T, N, ...)``, evaluating every observation once:
+        ``s_{t+1}`` is ``x[t + 1]`` except after the last step and at episode ends, where it is
+        ``next_x[t]`` (the true terminal observation, not the next episode's first one)."""
+        t, n = batch.shape
+        now = self.chunked(fn, batch.flat("x"))
+        now = now.view(t, n, *now.shape[1:])
+        nxt = torch.empty_like(now)
+        nxt[:-1] = now[1:]
+        own = batch.own_successors()
+        nxt[own] = self.chunked(fn, batch.next_x[own])
+        return now, nxt
+
+    def keep(self, batch: Transitions, **values: torch.Tensor) -> None:
+        """Keep values ``compute`` worked out for ``batch`` (flat, ``(T*N, ...)``), for ``update``."""
+        self._kept = (batch, values)
+
+    def kept(self, batch: Transitions, name: str) -> torch.Tensor | None:
+        """A value kept by the last ``compute`` of this very batch, else None."""
+        if self._kept is None or self._kept[0] is not batch:
+            return None
+        return self._kept[1].get(name)
+
+    def _record(self, terms: dict[str, torch.Tensor], **extra: float) -> dict[str, torch.Tensor]:
+        """Log the mean of every term, the bonus's max and ``extra``; returns ``terms``."""
+        names = list(terms)
+        values = torch.stack([*(terms[k].float().mean() for k in names), terms["bonus"].max().float()]).tolist()
+        self._stats = {**dict(zip(names, values[:-1])), "bonus_max": values[-1], **extra}
+        return terms
+
+    def stats(self) -> dict[str, float]:
+        return dict(self._stats)
+
+    # ----------------------------------------------------------------------------- learning
+
+    def sample(self, n: int, size: int) -> torch.Tensor:
+        """``size`` indices drawn with replacement from ``range(n)`` by the bonus's generator, on its device."""
+        return torch.randint(0, n, (min(size, n),), generator=self.generator).to(self.device)
+
+    def permutation(self, n: int) -> torch.Tensor:
+        return torch.randperm(n, generator=self.generator).to(self.device)
+
+    def step(self, loss: torch.Tensor, clip: float | None = None, params: Sequence[nn.Parameter] | None = None) -> None:
+        """One optimizer step on ``loss`` (gradient norm clipped to ``clip`` when given)."""
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if clip is not None:
+            nn.utils.clip_grad_norm_(list(self.parameters()) if params is None else params, clip)
+        self.optimizer.step()
+
+    # ----------------------------------------------------------------------------- checkpoints
+
+    def episodic_state(self) -> dict:
+        """Non-tensor per-episode state to checkpoint (episodic counts)."""
+        return {}
+
+    def load_episodic_state(self, state: dict) -> None:
+        pass
+
+    def get_extra_state(self) -> dict:
+        # copies: an optimizer's state_dict holds its live moment tensors, which a module loaded
+        # from this state in memory would otherwise share (and both would step)
+        return {"optimizer": copy.deepcopy(self.optimizer.state_dict()), "generator": self.generator.get_state(),
+                **self.episodic_state()}
+
+    def set_extra_state(self, state: dict) -> None:
+        self.optimizer.load_state_dict(copy.deepcopy(state["optimizer"]))
+        self.generator.set_state(state["generator"])
+        self.load_episodic_state(state)

@@ -13,6 +13,7 @@ import numpy as np
 import torch
 
 from eme_nav.errors import ConfigError
+from eme_nav.rl.storage import Transitions
 
 
 @dataclass(frozen=True)
@@ -38,7 +39,7 @@ def pose_keys(poses: torch.Tensor | np.ndarray, config: CountConfig) -> np.ndarr
 
 
 class EpisodicCounter:
-    """Per-environment visit counts of pose keys, cleared at every episode start."""
+    """Per-environment visit counts of pose keys, cleared at every episode start (kept on the CPU)."""
 
     def __init__(self, num_envs: int, config: CountConfig = CountConfig()):
         self.config = config
@@ -52,9 +53,9 @@ class EpisodicCounter:
         observation, so returning to the start pose is not a first visit. Counts carry over
         across rollouts within an episode.
         """
-        keys = pose_keys(next_poses, self.config)
-        first = pose_keys(poses, self.config)
-        starts = np.asarray(episode_start, bool)
+        keys = pose_keys(torch.as_tensor(next_poses).cpu(), self.config)
+        first = pose_keys(torch.as_tensor(poses).cpu(), self.config)
+        starts = torch.as_tensor(episode_start).cpu().numpy().astype(bool)
         t_max, n = keys.shape
         out = np.empty((t_max, n), np.int64)
         for e in range(n):
@@ -67,6 +68,11 @@ class EpisodicCounter:
                 counts[key] = counts.get(key, 0) + 1
                 out[t, e] = counts[key]
         return out
+
+    def visit_rollout(self, batch: Transitions) -> torch.Tensor:
+        """:meth:`visit` over a rollout's transitions: ``N_ep(s_{t+1})`` as float ``(T, N)`` on the rollout's device."""
+        counts = self.visit(batch.poses, batch.next_poses, batch.episode_start)
+        return torch.as_tensor(counts, dtype=torch.float32).to(batch.device)
 
     def state(self) -> list[dict[int, int]]:
         return [dict(c) for c in self._counts]

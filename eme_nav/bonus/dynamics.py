@@ -8,26 +8,23 @@
   diagonal Gaussian ``(mu, sigma)`` (LIBERTY's probabilistic transition model: LayerNorm
   hidden layer, ``sigma`` squashed into ``[1e-4, 10]`` as in its official code).
 
-:class:`DynamicsBonus` holds what the four bonuses share: seeding from its own generator
-(the global RNG is restored after init, as in EME), one Adam optimiser over everything the
-bonus learns, ``updates`` gradient steps on random minibatches of each rollout, gradient
-clipping, chunked no-grad embedding of whole rollouts, and optimiser/generator/episodic state in
-``get_extra_state``. Each method only says what its loss is and how its bonus is built.
+:class:`DynamicsBonus` adds to :class:`~eme_nav.bonus.base.LearnedBonus` what the four share:
+one Adam optimiser over everything the bonus learns, and ``updates`` clipped gradient steps on
+random minibatches of each rollout. Each method only says what its loss is and how its bonus is
+built.
 """
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass
 
 import torch
 from torch import nn
 from torch.nn import functional as F
 
-from eme_nav.bonus.base import Bonus
+from eme_nav.bonus.base import LearnedBonus
 from eme_nav.errors import ConfigError
 from eme_nav.rl.encoder import SimpleCNN
-from eme_nav.rl.policy import ActorCritic
 from eme_nav.rl.storage import Transitions
 
 MIN_SIGMA, MAX_SIGMA = 1e-4, 10.0  # LIBERTY's official probabilistic transition model
@@ -46,7 +43,6 @@ class DynamicsConfig:
         minibatch / updates: transitions per gradient step and gradient steps per rollout
             (128 x 4, as EME, so the cost of training is the same for every bonus).
         max_grad_norm: gradient clipping (E3B's table: 1.0).
-        chunk: states per no-grad forward pass when embedding a whole rollout.
     """
 
     embedding: int = 256
@@ -57,10 +53,9 @@ class DynamicsConfig:
     minibatch: int = 128
     updates: int = 4
     max_grad_norm: float = 1.0
-    chunk: int = 512
 
     def __post_init__(self) -> None:
-        if min(self.embedding, self.hidden, self.minibatch, self.updates, self.chunk) < 1:
+        if min(self.embedding, self.hidden, self.minibatch, self.updates) < 1:
             raise ConfigError(f"DynamicsConfig sizes must be >= 1, got {self}")
         if self.lr <= 0 or self.max_grad_norm <= 0:
             raise ConfigError(f"DynamicsConfig.lr and max_grad_norm must be > 0, got {self.lr}, {self.max_grad_norm}")
@@ -111,11 +106,7 @@ class DynamicsModel(nn.Module):
                               if config.forward_model else None)
 
     def embed(self, x: torch.Tensor) -> torch.Tensor:
-        """``phi(x)``; without gradients, in chunks of ``config.chunk`` states."""
-        if torch.is_grad_enabled():
-            return self.phi(x)
-        size = self.config.chunk
-        return torch.cat([self.phi(x[k : k + size]) for k in range(0, len(x), size)]) if len(x) else self.phi(x)
+        return self.phi(x)
 
     def predict(self, z: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         if self.forward_model is None:
@@ -126,63 +117,36 @@ class DynamicsModel(nn.Module):
         """Cross-entropy of the inverse model's prediction of the action taken."""
         return F.cross_entropy(self.inverse(z, z_next), actions)
 
-    @torch.no_grad()
-    def successor_embeddings(self, batch: Transitions) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(phi(s_t), phi(s_{t+1}))``, each ``(T, N, D)``, embedding every observation once:
-        ``s_{t+1}`` is ``x[t + 1]`` except after the last step and at episode ends, where it is
-        ``next_x[t]`` (the true terminal observation, not the next episode's first one)."""
-        t, n = batch.shape
-        z = self.embed(batch.flat("x")).view(t, n, -1)
-        z_next = torch.empty_like(z)
-        z_next[:-1] = z[1:]
-        own = batch.dones.clone()
-        own[-1] = True
-        z_next[own] = self.embed(batch.next_x[own])
-        return z, z_next
-
 
 def half_squared_error(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """ICM's ``0.5 * ||pred - target||^2`` per row."""
     return 0.5 * (pred - target).pow(2).sum(-1)
 
 
-class DynamicsBonus(Bonus):
+class DynamicsBonus(LearnedBonus):
     """Base of the bonuses built on :class:`DynamicsModel`.
 
     Subclasses implement ``loss(x, nx, a, r) -> (total, {name: value})`` and ``terms(batch)``;
-    episodic state goes through ``_episodic_state`` / ``_load_episodic_state`` (tensor state
-    may simply be a registered buffer, which ``state_dict`` already carries).
+    networks beyond the dynamics model are built in ``_build_extra`` (under the bonus's seed),
+    tensor episodic state may simply be a registered buffer, which ``state_dict`` carries.
     """
 
     def __init__(self, in_channels: int, height: int, width: int, num_actions: int, num_envs: int,
                  dynamics: DynamicsConfig, seed: int = 0):
-        super().__init__()
+        super().__init__(seed)
         self.dynamics = dynamics
         self.num_actions, self.num_envs = num_actions, num_envs
-        gen_state = torch.random.get_rng_state()
-        torch.manual_seed(seed)
-        self.model = DynamicsModel(in_channels, height, width, num_actions, dynamics)
-        self._build_extra()
-        torch.random.set_rng_state(gen_state)
+        with self.seeded():
+            self.model = DynamicsModel(in_channels, height, width, num_actions, dynamics)
+            self._build_extra()
         self.optimizer = torch.optim.Adam(self.parameters(), lr=dynamics.lr)
-        self.generator = torch.Generator().manual_seed(seed)
-        self._stats: dict[str, float] = {}
 
     def _build_extra(self) -> None:
-        """Networks beyond the dynamics model, built under the bonus's seed (none by default)."""
+        """Networks beyond the dynamics model (none by default)."""
 
-    # ----------------------------------------------------------------------------- the bonus
-
-    def compute(self, batch: Transitions) -> torch.Tensor:
-        return self.terms(batch)["bonus"]
-
-    def stats(self) -> dict[str, float]:
-        return dict(self._stats)
-
-    def _record(self, terms: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        self._stats = {k: v.float().mean().item() for k, v in terms.items()}
-        self._stats["bonus_max"] = terms["bonus"].max().item()
-        return terms
+    def successor_embeddings(self, batch: Transitions) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(phi(s_t), phi(s_{t+1}))``, each ``(T, N, D)``, embedding every observation once."""
+        return self.successive(batch, self.model.embed)
 
     # ----------------------------------------------------------------------------- learning
 
@@ -190,39 +154,24 @@ class DynamicsBonus(Bonus):
              ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         raise NotImplementedError
 
-    def update(self, batch: Transitions, policy: ActorCritic) -> dict[str, float]:
+    def embed_pair(self, x: torch.Tensor, nx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(phi(x), phi(nx))`` with gradients, in one forward pass over both."""
+        z = self.model.embed(torch.cat([x, nx]))
+        return z[: len(x)], z[len(x) :]
+
+    def update(self, batch: Transitions) -> dict[str, float]:
         """``updates`` Adam steps, each on ``minibatch`` transitions drawn from the rollout.
 
         Besides each loss term, ``metric_loss`` is the total loss (the learned representation's
         loss, under the log column every bonus shares)."""
         cfg = self.dynamics
         x, nx, a, r = batch.flat("x"), batch.flat("next_x"), batch.flat("actions"), batch.flat("rewards")
-        sums: dict[str, float] = {}
+        logged: list[dict[str, torch.Tensor]] = []
         for _ in range(cfg.updates):
-            idx = torch.randint(0, len(x), (min(cfg.minibatch, len(x)),), generator=self.generator)
+            idx = self.sample(len(x), cfg.minibatch)
             total, parts = self.loss(x[idx], nx[idx], a[idx], r[idx])
-            self.optimizer.zero_grad(set_to_none=True)
-            total.backward()
-            nn.utils.clip_grad_norm_(self.parameters(), cfg.max_grad_norm)
-            self.optimizer.step()
-            for k, v in {"metric_loss": total, **parts}.items():
-                sums[k] = sums.get(k, 0.0) + float(v.detach())
-        return {k: v / cfg.updates for k, v in sums.items()}
-
-    # ----------------------------------------------------------------------------- checkpoints
-
-    def _episodic_state(self) -> dict:
-        return {}
-
-    def _load_episodic_state(self, state: dict) -> None:
-        pass
-
-    def get_extra_state(self) -> dict:
-        return {"optimizer": self.optimizer.state_dict(), "generator": self.generator.get_state(),
-                **self._episodic_state()}
-
-    def set_extra_state(self, state: dict) -> None:
-        # a copy: loading a live state dict in memory must not share Adam's moment tensors
-        self.optimizer.load_state_dict(copy.deepcopy(state["optimizer"]))
-        self.generator.set_state(state["generator"])
-        self._load_episodic_state(state)
+            self.step(total, clip=cfg.max_grad_norm)
+            logged.append({"metric_loss": total.detach(), **{k: v.detach() for k, v in parts.items()}})
+        names = list(logged[0])
+        means = torch.stack([torch.stack([row[k] for row in logged]).mean() for k in names]).tolist()
+        return dict(zip(names, means))

@@ -73,7 +73,7 @@ def elliptical_bonuses(c_inv: torch.Tensor, z: torch.Tensor, z_next: torch.Tenso
     seg = starts.long().cumsum(0).repeat_interleave(2, 0).T  # (N, 2T): episode number within the rollout
     q = torch.where((seg == 0).unsqueeze(-1), torch.bmm(psi, c_inv), psi / ridge)  # psi_i^T C_0^-1
     same = seg.unsqueeze(-1) == seg.unsqueeze(-2)
-    eye_m = torch.eye(2 * t_max, dtype=z.dtype)
+    eye_m = torch.eye(2 * t_max, dtype=z.dtype, device=z.device)
     chol = torch.linalg.cholesky(eye_m + torch.bmm(q, psi.transpose(1, 2)) * same)
     bonus = (chol.diagonal(dim1=-2, dim2=-1).pow(2) - 1.0)[:, 1::2].T  # the phi(s_{t+1}) slots
     # Woodbury on the last episode's block: C^-1 = C_0^-1 - W^T W, W = L_last^-1 Q (Q = Psi C_0^-1), where
@@ -81,7 +81,7 @@ def elliptical_bonuses(c_inv: torch.Tensor, z: torch.Tensor, z_next: torch.Tenso
     last = seg == seg[:, -1:]
     chol_last = torch.where(last.unsqueeze(-1) & last.unsqueeze(-2), chol, eye_m)
     w = torch.linalg.solve_triangular(chol_last, q * last.unsqueeze(-1), upper=False)
-    base = torch.where((seg[:, -1] == 0).view(-1, 1, 1), c_inv, torch.eye(d, dtype=z.dtype) / ridge)
+    base = torch.where((seg[:, -1] == 0).view(-1, 1, 1), c_inv, torch.eye(d, dtype=z.dtype, device=z.device) / ridge)
     new = base - torch.bmm(w.transpose(1, 2), w)
     return bonus, 0.5 * (new + new.transpose(1, 2))
 
@@ -101,11 +101,11 @@ class E3B(DynamicsBonus):
     @torch.no_grad()
     def terms(self, batch: Transitions) -> dict[str, torch.Tensor]:
         """``bonus``: the elliptical bonus of each ``s_{t+1}`` (``C^-1`` advances over the rollout)."""
-        z, z_next = self.model.successor_embeddings(batch)
+        z, z_next = self.successor_embeddings(batch)
         bonus, c_inv = elliptical_bonuses(self.c_inv, z.double(), z_next.double(), batch.episode_start, self.config.ridge)
         self.c_inv.copy_(c_inv)
         return self._record({"bonus": bonus.float()})
 
     def loss(self, x, nx, a, r):
-        inverse = self.model.inverse_loss(self.model.embed(x), self.model.embed(nx), a)
+        inverse = self.model.inverse_loss(*self.embed_pair(x, nx), a)
         return inverse, {"inverse_loss": inverse}

@@ -16,9 +16,11 @@
   reward-free runs, where their disagreement on unseen states is the novelty signal).
 * ``zeta~ = zeta / mean zeta`` — the scale on which zeta is clamped. Raw variance of rewards
   in [0, 1] sits far below 1, so ``clamp(zeta, 1, M)`` would be 1 always (the public
-  release's defect, FIELD_NOTES §1). Dividing by the running mean of zeta over recent
-  rollouts puts a typical state at 1: well-visited states (below average disagreement) get
-  the floor factor 1, novel ones get up to M = 30.
+  release's defect, FIELD_NOTES §1). The reference is the mean zeta of the rollout being
+  scored, under the same (current) ensemble: a typical state of the rollout gets 1, states
+  the ensemble disagrees on more than usual get up to M = 30. (A running mean over earlier
+  rollouts lags the ensemble, whose zeta falls by orders of magnitude as it trains, and pins
+  the factor at 1.) zeta is computed once per rollout and reused by the metric update.
 
 Ablations: ``scale="static"`` (EME-Static, factor 1) and ``scale="episodic"`` (EME-EP,
 ``1 / sqrt(N_ep(s_{t+1}))`` with the pose-keyed episodic count of :mod:`eme_nav.bonus.counts`).
@@ -32,11 +34,10 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from eme_nav.bonus.base import Bonus
+from eme_nav.bonus.base import LearnedBonus
 from eme_nav.bonus.counts import CountConfig, EpisodicCounter
 from eme_nav.errors import ConfigError
-from eme_nav.rl.encoder import SimpleCNN
-from eme_nav.rl.policy import ActorCritic
+from eme_nav.rl.encoder import Convolutions, SimpleCNN, conv_output_size
 from eme_nav.rl.storage import Transitions
 
 SCALES = ("zeta", "static", "episodic")
@@ -59,7 +60,6 @@ class EMEConfig:
         reward_epochs: passes of the reward models over the whole rollout per update, in
             ``minibatch``-sized steps (Algorithm 1 line 13 trains them on all of D_tau; one
             bootstrap resample of the rollout per model per update).
-        zeta_momentum: EMA rate of the running mean of zeta that sets the scale.
         counts: pose discretisation for ``scale="episodic"``.
     """
 
@@ -74,7 +74,6 @@ class EMEConfig:
     minibatch: int = 128
     updates: int = 4
     reward_epochs: int = 1
-    zeta_momentum: float = 0.9
     counts: CountConfig = CountConfig()
 
     def __post_init__(self) -> None:
@@ -86,8 +85,8 @@ class EMEConfig:
             raise ConfigError("EMEConfig needs reward_epochs >= 1, updates >= 1 and minibatch >= 2")
         if self.ensemble < 2:
             raise ConfigError(f"EMEConfig.ensemble={self.ensemble!r}: a variance needs at least 2 models")
-        if not 0 < self.target_tau <= 1 or not 0 <= self.zeta_momentum < 1:
-            raise ConfigError("EMEConfig.target_tau must be in (0, 1] and zeta_momentum in [0, 1)")
+        if not 0 < self.target_tau <= 1:
+            raise ConfigError("EMEConfig.target_tau must be in (0, 1]")
 
 
 class RewardEnsemble(nn.Module):
@@ -103,12 +102,12 @@ class RewardEnsemble(nn.Module):
     def __init__(self, in_channels: int, height: int, width: int, num_actions: int, k: int, hidden: int = 64):
         super().__init__()
         self.k = k
-        self.convs = nn.Sequential(
+        self.convs = Convolutions(
             nn.Conv2d(in_channels, k * 8, 8, stride=4), nn.ReLU(),
             nn.Conv2d(k * 8, k * 16, 4, stride=2, groups=k), nn.ReLU(),
+            nn.Flatten(),
         )
-        with torch.no_grad():
-            flat = self.convs(torch.zeros(1, in_channels, height, width)).shape[1:].numel() // k
+        flat = conv_output_size(self.convs, in_channels, height, width) // k
         self.w1 = nn.Parameter(torch.empty(k, flat, hidden))
         self.b1 = nn.Parameter(torch.zeros(k, hidden))
         self.w2 = nn.Parameter(torch.empty(k, hidden, num_actions))
@@ -119,8 +118,7 @@ class RewardEnsemble(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Predicted reward of every action by every model: (B, K, A)."""
-        b = x.shape[0]
-        h = self.convs(x).reshape(b, self.k, -1)
+        h = self.convs(x).reshape(x.shape[0], self.k, -1)  # model k: its 16 planes, flattened in (c, h, w) order
         h = torch.relu(torch.einsum("bkf,kfh->bkh", h, self.w1) + self.b1)
         return torch.einsum("bkh,kha->bka", h, self.w2) + self.b2
 
@@ -131,10 +129,6 @@ class RewardEnsemble(nn.Module):
     def variance(self, x: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """zeta(s, a): the variance across models of the predicted reward of ``actions``, (B,)."""
         return self.predict(x, actions).var(dim=1, unbiased=False)
-
-
-def _chunked(net: nn.Module, x: torch.Tensor, size: int = 512) -> torch.Tensor:
-    return torch.cat([net(x[k : k + size]) for k in range(0, len(x), size)]) if len(x) else net(x)
 
 
 def l1_distance(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -154,26 +148,27 @@ def reward_gap(r_i: torch.Tensor, r_j: torch.Tensor, zeta_i: torch.Tensor, zeta_
     return torch.clamp((r_i - r_j) ** 2 - zeta_i - zeta_j, min=0.0).sqrt()
 
 
-class EME(Bonus):
+def zeta_scale(zeta: torch.Tensor, reference: torch.Tensor | float, max_scale: float) -> torch.Tensor:
+    """Eq. 10's factor ``clamp(zeta / reference, 1, M)``: a state with k times the reference's zeta gets min(max(k, 1), M)."""
+    return torch.clamp(zeta / torch.as_tensor(reference).clamp_min(1e-12), 1.0, max_scale)
+
+
+class EME(LearnedBonus):
     """The EME bonus; see the module docstring for the exact definitions."""
 
     name = "eme"
 
     def __init__(self, in_channels: int, height: int, width: int, num_actions: int, num_envs: int,
                  config: EMEConfig = EMEConfig(), seed: int = 0):
-        super().__init__()
+        super().__init__(seed)
         self.config = config
-        gen_state = torch.random.get_rng_state()
-        torch.manual_seed(seed)
-        self.metric = nn.Sequential(SimpleCNN(in_channels, height, width, config.hidden), nn.Linear(config.hidden, config.embedding))
-        self.target = copy.deepcopy(self.metric).requires_grad_(False)
-        self.rewards = RewardEnsemble(in_channels, height, width, num_actions, config.ensemble)
-        torch.random.set_rng_state(gen_state)
+        with self.seeded():
+            self.metric = nn.Sequential(SimpleCNN(in_channels, height, width, config.hidden),
+                                        nn.Linear(config.hidden, config.embedding))
+            self.target = copy.deepcopy(self.metric).requires_grad_(False)
+            self.rewards = RewardEnsemble(in_channels, height, width, num_actions, config.ensemble)
         self.optimizer = torch.optim.Adam([*self.metric.parameters(), *self.rewards.parameters()], lr=config.lr)
-        self.register_buffer("zeta_mean", torch.tensor(float("nan")))
-        self.generator = torch.Generator().manual_seed(seed)
         self.counter = EpisodicCounter(num_envs, config.counts)
-        self._stats: dict[str, float] = {}
 
     # ----------------------------------------------------------------------------- the bonus
 
@@ -181,62 +176,43 @@ class EME(Bonus):
         """d_E under the current metric network."""
         return l1_distance(self.metric(x_i), self.metric(x_j))
 
-    def scale_factor(self, x: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(clamp(zeta / mean zeta, 1, M), raw zeta)`` for states ``x`` and actions taken there."""
-        zeta = self.rewards.variance(x, actions)
-        mean = self.zeta_mean if torch.isfinite(self.zeta_mean) else zeta.mean()
-        return torch.clamp(zeta / mean.clamp_min(1e-12), 1.0, self.config.max_scale), zeta
-
-    def compute(self, batch: Transitions) -> torch.Tensor:
-        return self.terms(batch)["bonus"]
+    def zeta(self, x: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """zeta(s, a) of every row, without gradients, in chunks."""
+        return self.chunked(self.rewards.variance, x, actions)
 
     @torch.no_grad()
     def terms(self, batch: Transitions) -> dict[str, torch.Tensor]:
         """``bonus = d_E * scale`` per transition, with both factors."""
         t, n = batch.shape
-        x, a = batch.flat("x"), batch.flat("actions")
-        d = self._successive_distances(batch)
+        z, z_next = self.successive(batch, self.metric)
+        d = l1_distance(z, z_next).reshape(-1)
+        extra: dict[str, float] = {}
         if self.config.scale == "zeta":
-            parts = [self.scale_factor(x[k : k + 512], a[k : k + 512]) for k in range(0, len(x), 512)]  # noqa: E501
-            factor = torch.cat([p[0] for p in parts])
-            self._stats = {"zeta_raw": torch.cat([p[1] for p in parts]).mean().item()}
+            zeta = self.zeta(batch.flat("x"), batch.flat("actions"))
+            self.keep(batch, zeta=zeta)
+            reference = zeta.mean()
+            factor = zeta_scale(zeta, reference, self.config.max_scale)
+            extra = {"zeta_raw": reference.item(), "scale_above_one": (factor > 1).float().mean().item()}
         elif self.config.scale == "static":
             factor = torch.ones_like(d)
-            self._stats = {}
         else:
-            counts = self.counter.visit(batch.poses, batch.next_poses, batch.episode_start)
-            factor = torch.as_tensor(counts, dtype=torch.float32).reshape(-1).rsqrt()
-            self._stats = {}
+            factor = self.counter.visit_rollout(batch).reshape(-1).rsqrt()
         bonus = d * factor
-        self._stats.update(d_E=d.mean().item(), scale=factor.mean().item(), scale_max=factor.max().item(),
-                           bonus=bonus.mean().item())
-        return {"bonus": bonus.view(t, n), "d_E": d.view(t, n), "scale": factor.view(t, n)}
-
-    def stats(self) -> dict[str, float]:
-        return dict(self._stats)
-
-    def _successive_distances(self, batch: Transitions) -> torch.Tensor:
-        """d_E(s_t, s_{t+1}) for the whole rollout, embedding each observation once:
-        ``s_{t+1}`` is ``x[t + 1]`` except after the last step and at episode ends."""
-        t, n = batch.shape
-        z = _chunked(self.metric, batch.flat("x")).view(t, n, -1)
-        z_next = torch.empty_like(z)
-        z_next[:-1] = z[1:]
-        own = batch.dones.clone()
-        own[-1] = True
-        z_next[own] = _chunked(self.metric, batch.next_x[own])
-        return l1_distance(z, z_next).reshape(-1)
+        terms = {"bonus": bonus.view(t, n), "d_E": d.view(t, n), "scale": factor.view(t, n)}
+        self._record(terms, scale_max=factor.max().item(), **extra)
+        return terms
 
     # ----------------------------------------------------------------------------- learning
 
     def metric_loss(self, x: torch.Tensor, nx: torch.Tensor, a: torch.Tensor, r: torch.Tensor,
-                    logits: torch.Tensor, perm: torch.Tensor) -> torch.Tensor:
-        """Eq. 9 on the pairs (i, perm[i]) of a minibatch."""
+                    logits: torch.Tensor, perm: torch.Tensor, zeta: torch.Tensor | None = None) -> torch.Tensor:
+        """Eq. 9 on the pairs (i, perm[i]) of a minibatch (``zeta`` of its rows, computed when not given)."""
         cfg = self.config
         with torch.no_grad():
-            zeta = self.rewards.variance(x, a)
+            zeta = self.rewards.variance(x, a) if zeta is None else zeta
+            z_target = self.target(nx)
             target = (reward_gap(r, r[perm], zeta, zeta[perm])
-                      + cfg.gamma * l1_distance(self.target(nx), self.target(nx[perm]))
+                      + cfg.gamma * l1_distance(z_target, z_target[perm])
                       + cfg.gamma * policy_kl(logits, logits[perm]))
         z = self.metric(x)
         return ((l1_distance(z, z[perm]) - target) ** 2).mean()
@@ -246,48 +222,39 @@ class EME(Bonus):
         err = (self.rewards.predict(x, a) - r.unsqueeze(1)) ** 2  # (b, k)
         return (err * counts).sum() / (len(x) * self.config.ensemble)
 
-    def update(self, batch: Transitions, policy: ActorCritic) -> dict[str, float]:
+    def update(self, batch: Transitions) -> dict[str, float]:
         cfg = self.config
+        if batch.logits is None:
+            raise ValueError("EME.update needs the rollout's policy logits (Transitions.logits) for Eq. 9's KL term")
         x, nx, a, r = batch.flat("x"), batch.flat("next_x"), batch.flat("actions"), batch.flat("rewards")
-        starts = batch.flat("episode_start")
-        size = min(cfg.minibatch, len(x))
+        logits, zeta = batch.flat("logits"), self.kept(batch, "zeta")
         m_losses, r_losses = [], []
-        for _ in range(cfg.updates):  # Eq. 9 on sampled minibatches
-            idx = torch.randint(0, len(x), (size,), generator=self.generator)
-            with torch.no_grad():  # the current policy, no gradient into it
-                logits, _, _ = policy(x[idx], policy.initial_hidden(len(idx)), torch.ones_like(starts[idx]))
-            perm = torch.randperm(len(idx), generator=self.generator)
-            m_loss = self.metric_loss(x[idx], nx[idx], a[idx], r[idx], logits, perm)
-            self._step(m_loss)
+        for _ in range(cfg.updates):  # Eq. 9 on sampled minibatches (the ensemble is unchanged here: zeta holds)
+            idx = self.sample(len(x), cfg.minibatch)
+            perm = self.permutation(len(idx))
+            m_loss = self.metric_loss(x[idx], nx[idx], a[idx], r[idx], logits[idx], perm,
+                                      None if zeta is None else zeta[idx])
+            self.step(m_loss)
             with torch.no_grad():
                 for p, tp in zip(self.metric.parameters(), self.target.parameters()):
                     tp.lerp_(p, cfg.target_tau)
-            m_losses.append(m_loss.item())
+            m_losses.append(m_loss.detach())
+        size = min(cfg.minibatch, len(x))
         for _ in range(cfg.reward_epochs):  # the ensemble on all of the rollout, each model its own resample
             draws = torch.randint(0, len(x), (cfg.ensemble, len(x)), generator=self.generator)
             counts = torch.zeros(cfg.ensemble, len(x)).scatter_add_(1, draws, torch.ones(cfg.ensemble, len(x))).T
-            order = torch.randperm(len(x), generator=self.generator)
+            counts = counts.to(self.device)
+            order = self.permutation(len(x))
             for k in range(0, len(x), size):
                 idx = order[k : k + size]
                 r_loss = self.reward_loss(x[idx], a[idx], r[idx], counts[idx])
-                self._step(r_loss)
-                r_losses.append(r_loss.item())
-        with torch.no_grad():
-            sample = torch.randint(0, len(x), (min(512, len(x)),), generator=self.generator)
-            zeta = self.rewards.variance(x[sample], a[sample]).mean()
-            self.zeta_mean = zeta if not torch.isfinite(self.zeta_mean) else torch.lerp(zeta, self.zeta_mean, cfg.zeta_momentum)
-        return {"metric_loss": float(sum(m_losses) / len(m_losses)), "reward_loss": float(sum(r_losses) / len(r_losses)),
-                "zeta_mean": float(self.zeta_mean)}
+                self.step(r_loss)
+                r_losses.append(r_loss.detach())
+        m, rl = torch.stack(m_losses).mean().item(), torch.stack(r_losses).mean().item()
+        return {"metric_loss": m, "reward_loss": rl}
 
-    def _step(self, loss: torch.Tensor) -> None:
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.optimizer.step()
+    def episodic_state(self) -> dict:
+        return {"counts": self.counter.state()}
 
-    def get_extra_state(self) -> dict:
-        return {"optimizer": self.optimizer.state_dict(), "generator": self.generator.get_state(), "counts": self.counter.state()}
-
-    def set_extra_state(self, state: dict) -> None:
-        self.optimizer.load_state_dict(copy.deepcopy(state["optimizer"]))  # never share Adam's tensors with the source
-        self.generator.set_state(state["generator"])
+    def load_episodic_state(self, state: dict) -> None:
         self.counter.load_state(state["counts"])

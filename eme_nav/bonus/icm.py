@@ -43,12 +43,12 @@ class ICM(DynamicsBonus):
     def terms(self, batch: Transitions) -> dict[str, torch.Tensor]:
         """``bonus``: the forward error of every transition (ICM has no other factor)."""
         t, n = batch.shape
-        z, z_next = self.model.successor_embeddings(batch)
+        z, z_next = self.successor_embeddings(batch)
         bonus = self.forward_error(z.view(t * n, -1), batch.flat("actions"), z_next.view(t * n, -1)).view(t, n)
         return self._record({"bonus": bonus})
 
     def loss(self, x, nx, a, r):
-        z, z_next = self.model.embed(x), self.model.embed(nx)
+        z, z_next = self.embed_pair(x, nx)
         forward = self.forward_error(z, a, z_next).mean()
         inverse = self.model.inverse_loss(z, z_next, a)
         return self.config.forward_coef * forward + self.config.inverse_coef * inverse, {

@@ -86,26 +86,26 @@ class Liberty(DynamicsBonus):
     def terms(self, batch: Transitions) -> dict[str, torch.Tensor]:
         """``bonus = gamma * d(s', s_0) - d(s, s_0)`` with both potentials."""
         t_max, n = batch.shape
-        z, z_next = self.model.successor_embeddings(batch)
+        z, z_next = self.successor_embeddings(batch)
         starts = batch.episode_start
-        steps = torch.arange(t_max).view(-1, 1).expand(t_max, n)
+        steps = torch.arange(t_max, device=starts.device).view(-1, 1).expand(t_max, n)
         last_start = torch.where(starts, steps, torch.full_like(steps, -1)).cummax(0).values  # (T, N)
         carried = torch.where(self.has_s0.view(-1, 1, 1, 1), self.s0, batch.x[0])  # no s_0 yet: x[0]
         z0_carried = self.model.embed(carried)
-        envs = torch.arange(n).view(1, -1).expand(t_max, n)
+        envs = torch.arange(n, device=starts.device).view(1, -1).expand(t_max, n)
         z0 = torch.where((last_start >= 0).unsqueeze(-1), z[last_start.clamp_min(0), envs], z0_carried.unsqueeze(0))
         d = l1_distance(z, z0)
         d_next = l1_distance(z_next, z0)
         seen = last_start[-1] >= 0  # envs that started an episode in this rollout: their new s_0
-        self.s0.copy_(torch.where(seen.view(-1, 1, 1, 1), batch.x[last_start[-1].clamp_min(0), torch.arange(n)], carried))
+        self.s0.copy_(torch.where(seen.view(-1, 1, 1, 1), batch.x[last_start[-1].clamp_min(0), envs[0]], carried))
         self.has_s0.fill_(True)
         bonus = self.config.gamma * d_next - d
         return self._record({"bonus": bonus, "d_s0": d, "d_next_s0": d_next})
 
     def loss(self, x, nx, a, r):
         cfg = self.config
-        z, z_next = self.model.embed(x), self.model.embed(nx)
-        perm = torch.randperm(len(x), generator=self.generator)
+        z, z_next = self.embed_pair(x, nx)
+        perm = self.permutation(len(x))
         with torch.no_grad():  # Eq. 3's targets, on stop-gradient states
             zs, zs_next = z.detach(), z_next.detach()
             mu, sigma = self.model.predict(zs, a)

@@ -73,23 +73,14 @@ class NovelD(RND):
         """``bonus = novelty_difference * first_visit`` (``first_visit`` only with ``episodic``)."""
         now, nxt = self.successive_novelty(batch)
         difference = torch.clamp(nxt - self.noveld.alpha * now, min=0.0)
-        out = {"novelty_difference": difference}
+        terms = {"bonus": difference, "novelty_difference": difference}
         if self.noveld.episodic:
-            counts = self.counter.visit(batch.poses, batch.next_poses, batch.episode_start)
-            out["first_visit"] = torch.as_tensor(counts == 1, dtype=torch.float32)
-            bonus = difference * out["first_visit"]
-        else:
-            bonus = difference
-        self._stats = {"bonus": bonus.mean().item(), "novelty": nxt.mean().item(),
-                       "novelty_difference": difference.mean().item(),
-                       "positive_difference": (difference > 0).float().mean().item()}
-        if self.noveld.episodic:
-            self._stats["first_visit"] = out["first_visit"].mean().item()
-        return {"bonus": bonus, **out}
+            terms["first_visit"] = (self.counter.visit_rollout(batch) == 1).float()
+            terms["bonus"] = difference * terms["first_visit"]
+        return self._record(terms, novelty=nxt.mean().item(), positive_difference=(difference > 0).float().mean().item())
 
-    def get_extra_state(self) -> dict:
-        return {**super().get_extra_state(), "counts": self.counter.state()}
+    def episodic_state(self) -> dict:
+        return {"counts": self.counter.state()}
 
-    def set_extra_state(self, state: dict) -> None:
-        super().set_extra_state(state)
+    def load_episodic_state(self, state: dict) -> None:
         self.counter.load_state(state["counts"])

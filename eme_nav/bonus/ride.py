@@ -56,24 +56,24 @@ class RIDE(DynamicsBonus):
     def terms(self, batch: Transitions) -> dict[str, torch.Tensor]:
         """``bonus = impact * count_factor``, with ``impact = ||phi(s') - phi(s)||_2`` and
         ``count_factor = N_ep(s')^-1/2`` (1 without the episodic term)."""
-        z, z_next = self.model.successor_embeddings(batch)
+        z, z_next = self.successor_embeddings(batch)
         impact = torch.linalg.vector_norm(z_next - z, dim=-1)
         if self.config.episodic:
-            counts = torch.as_tensor(self.counter.visit(batch.poses, batch.next_poses, batch.episode_start), dtype=torch.float32)
+            counts = self.counter.visit_rollout(batch)
             factor = counts.rsqrt()
         else:
             counts, factor = torch.ones_like(impact), torch.ones_like(impact)
         return self._record({"bonus": impact * factor, "impact": impact, "count_factor": factor, "count": counts})
 
     def loss(self, x, nx, a, r):
-        z, z_next = self.model.embed(x), self.model.embed(nx)
+        z, z_next = self.embed_pair(x, nx)
         forward = torch.linalg.vector_norm(self.model.predict(z, a)[0] - z_next, dim=-1).mean()
         inverse = self.model.inverse_loss(z, z_next, a)
         return self.config.forward_coef * forward + self.config.inverse_coef * inverse, {
             "forward_loss": forward, "inverse_loss": inverse}
 
-    def _episodic_state(self) -> dict:
+    def episodic_state(self) -> dict:
         return {"counts": self.counter.state()}
 
-    def _load_episodic_state(self, state: dict) -> None:
+    def load_episodic_state(self, state: dict) -> None:
         self.counter.load_state(state["counts"])

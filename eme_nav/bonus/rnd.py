@@ -8,8 +8,8 @@
   default), then one linear layer for the target and three (512 ReLU, 512 ReLU, 512) for the
   predictor; orthogonal initialisation with gain sqrt(2), zero biases.
 * ``s~ = clip((s - mu) / sigma, -5, 5)`` the observation whitened per pixel and channel by
-  running statistics (:class:`ObservationNormalizer`, built on the learner's
-  :class:`~eme_nav.rl.ppo.RunningMeanStd`). The official code feeds the last grayscale frame;
+  running statistics (:class:`ObservationNormalizer`, merged as the learner's
+  :class:`~eme_nav.rl.normalize.RunningMeanStd`). The official code feeds the last grayscale frame;
   here it is the whole RGB-D input of the policy (RGB/255, depth/10 m), every channel
   normalised per pixel.
 * The mean (not the sum) over the 512 features, as the official ``int_rew``; this is
@@ -31,18 +31,16 @@ sample; an exact random 25% subset has the same expectation and less variance.
 
 from __future__ import annotations
 
-import copy
 import math
 from dataclasses import dataclass
 
-import numpy as np
 import torch
 from torch import nn
 
-from eme_nav.bonus.base import Bonus
+from eme_nav.bonus.base import LearnedBonus
 from eme_nav.errors import ConfigError
-from eme_nav.rl.policy import ActorCritic
-from eme_nav.rl.ppo import RunningMeanStd
+from eme_nav.rl.encoder import Convolutions, conv_output_size
+from eme_nav.rl.normalize import merge_moments
 from eme_nav.rl.storage import Transitions
 
 LEAKY_SLOPE = 0.2  # tf.nn.leaky_relu's default, which the official networks use
@@ -59,7 +57,6 @@ class RNDConfig:
         proportion: share of each rollout's transitions the predictor trains on per epoch (0.25).
         epochs / updates_per_epoch: passes per rollout and Adam steps per pass (2, 6).
         lr: the predictor's Adam learning rate (1e-4).
-        chunk: observations per forward pass in ``compute``.
     """
 
     embedding: int = 512
@@ -69,13 +66,12 @@ class RNDConfig:
     epochs: int = 2
     updates_per_epoch: int = 6
     lr: float = 1e-4
-    chunk: int = 512
 
     def __post_init__(self) -> None:
         if not 0 < self.proportion <= 1:
             raise ConfigError(f"RNDConfig.proportion={self.proportion!r}: use a share in (0, 1]")
-        if min(self.epochs, self.updates_per_epoch, self.embedding, self.hidden, self.chunk) < 1:
-            raise ConfigError("RNDConfig: epochs, updates_per_epoch, embedding, hidden and chunk must be >= 1")
+        if min(self.epochs, self.updates_per_epoch, self.embedding, self.hidden) < 1:
+            raise ConfigError("RNDConfig: epochs, updates_per_epoch, embedding and hidden must be >= 1")
         if self.obs_clip <= 0 or self.lr <= 0:
             raise ConfigError(f"RNDConfig: obs_clip and lr must be positive, got {self.obs_clip}, {self.lr}")
 
@@ -83,17 +79,17 @@ class RNDConfig:
 class ObservationNormalizer(nn.Module):
     """Per-element running mean and variance of observations ``(C, H, W)``, as buffers.
 
-    The merge is :class:`~eme_nav.rl.ppo.RunningMeanStd`'s (Chan's parallel update) on the
-    batch's moments; the statistics live in float64 buffers so ``state_dict`` carries them.
+    The merge is Chan's parallel update (:func:`~eme_nav.rl.normalize.merge_moments`) on the
+    batch's moments, on the buffers' device; the statistics live in float64 buffers so
+    ``state_dict`` carries them.
     """
 
     def __init__(self, shape: tuple[int, ...], clip: float = 5.0, eps: float = 1e-8):
         super().__init__()
         self.clip, self.eps = clip, eps
-        empty = RunningMeanStd(shape)
-        self.register_buffer("mean", torch.from_numpy(empty.mean))
-        self.register_buffer("var", torch.from_numpy(empty.var))
-        self.register_buffer("count", torch.tensor(empty.count, dtype=torch.float64))
+        self.register_buffer("mean", torch.zeros(shape, dtype=torch.float64))
+        self.register_buffer("var", torch.ones(shape, dtype=torch.float64))
+        self.register_buffer("count", torch.tensor(1e-4, dtype=torch.float64))
 
     @property
     def initialised(self) -> bool:
@@ -117,13 +113,10 @@ class ObservationNormalizer(nn.Module):
         """Merge batches ``(B, C, H, W)`` into the statistics."""
         if sum(len(p) for p in parts) == 0:
             return
-        rms = RunningMeanStd()
-        rms.load_state_dict({"mean": self.mean.numpy(), "var": self.var.numpy(), "count": self.count.item()})
-        mean, var, n = self.moments(*parts)
-        rms.merge(mean.numpy(), var.numpy(), n)
-        self.mean.copy_(torch.from_numpy(np.asarray(rms.mean)))
-        self.var.copy_(torch.from_numpy(np.asarray(rms.var)))
-        self.count.fill_(rms.count)
+        mean, var, count = merge_moments(self.mean, self.var, self.count, *self.moments(*parts))
+        self.mean.copy_(mean)
+        self.var.copy_(var)
+        self.count.copy_(count)
 
     def forward(self, x: torch.Tensor, mean: torch.Tensor | None = None,
                 var: torch.Tensor | None = None) -> torch.Tensor:
@@ -133,9 +126,9 @@ class ObservationNormalizer(nn.Module):
         return ((x - mean) / std).clamp_(-self.clip, self.clip)
 
 
-def _convs(in_channels: int) -> nn.Sequential:
+def _convs(in_channels: int) -> Convolutions:
     """The official RND trunk: 32 8x8/4, 64 4x4/2, 64 3x3/1, leaky ReLU."""
-    return nn.Sequential(
+    return Convolutions(
         nn.Conv2d(in_channels, 32, 8, stride=4), nn.LeakyReLU(LEAKY_SLOPE),
         nn.Conv2d(32, 64, 4, stride=2), nn.LeakyReLU(LEAKY_SLOPE),
         nn.Conv2d(64, 64, 3, stride=1), nn.LeakyReLU(LEAKY_SLOPE),
@@ -154,51 +147,38 @@ def _orthogonal_(net: nn.Module) -> nn.Module:
 def rnd_target(in_channels: int, height: int, width: int, embedding: int = 512) -> nn.Sequential:
     """The fixed random target ``f_target``: the trunk and one linear layer (no gradient)."""
     convs = _convs(in_channels)
-    with torch.no_grad():
-        flat = convs(torch.zeros(1, in_channels, height, width)).shape[1]
+    flat = conv_output_size(convs, in_channels, height, width)
     return _orthogonal_(nn.Sequential(convs, nn.Linear(flat, embedding))).requires_grad_(False)
 
 
 def rnd_predictor(in_channels: int, height: int, width: int, embedding: int = 512, hidden: int = 512) -> nn.Sequential:
     """The predictor ``f``: the trunk and three linear layers (the official one is deeper than the target)."""
     convs = _convs(in_channels)
-    with torch.no_grad():
-        flat = convs(torch.zeros(1, in_channels, height, width)).shape[1]
+    flat = conv_output_size(convs, in_channels, height, width)
     return _orthogonal_(nn.Sequential(
         convs, nn.Linear(flat, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, embedding),
     ))
 
 
-def own_successors(batch: Transitions) -> torch.Tensor:
-    """``(T, N)`` mask of the steps whose ``s_{t+1}`` is not ``x[t + 1]``: episode ends and the last step."""
-    own = batch.dones.clone()
-    own[-1] = True
-    return own
-
-
 def rollout_observations(batch: Transitions) -> tuple[torch.Tensor, torch.Tensor]:
     """Every distinct observation of the rollout once, in two batches: all ``s_t``, and the
     ``s_{t+1}`` that are not an ``x`` (after episode ends and the last step)."""
-    return batch.flat("x"), batch.next_x[own_successors(batch)]
+    return batch.flat("x"), batch.next_x[batch.own_successors()]
 
 
-class RND(Bonus):
+class RND(LearnedBonus):
     """The RND bonus; see the module docstring for the exact definitions."""
 
     name = "rnd"
 
     def __init__(self, in_channels: int, height: int, width: int, config: RNDConfig = RNDConfig(), seed: int = 0):
-        super().__init__()
+        super().__init__(seed)
         self.config = config
-        gen_state = torch.random.get_rng_state()
-        torch.manual_seed(seed)
-        self.target = rnd_target(in_channels, height, width, config.embedding)
-        self.predictor = rnd_predictor(in_channels, height, width, config.embedding, config.hidden)
-        torch.random.set_rng_state(gen_state)
+        with self.seeded():
+            self.target = rnd_target(in_channels, height, width, config.embedding)
+            self.predictor = rnd_predictor(in_channels, height, width, config.embedding, config.hidden)
         self.normalizer = ObservationNormalizer((in_channels, height, width), config.obs_clip)
         self.optimizer = torch.optim.Adam(self.predictor.parameters(), lr=config.lr)
-        self.generator = torch.Generator().manual_seed(seed)
-        self._stats: dict[str, float] = {}
 
     # ----------------------------------------------------------------------------- the bonus
 
@@ -216,42 +196,24 @@ class RND(Bonus):
         """RND's measure of a prediction error ``(B, embedding)``: the mean squared error, ``(B,)``."""
         return error.pow(2).mean(-1)
 
-    @torch.no_grad()
     def novelty(self, x: torch.Tensor, stats: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
-        """The novelty of each observation, ``(B,)``, in chunks of ``config.chunk``."""
-        size = self.config.chunk
-        parts = [self.reduce(self.prediction_error(x[k : k + size], stats)) for k in range(0, len(x), size)]
-        return torch.cat(parts) if parts else x.new_zeros(0)
+        """The novelty of each observation, ``(B,)``, without gradients, in chunks."""
+        return self.chunked(lambda c: self.reduce(self.prediction_error(c, stats)), x)
 
     def _compute_stats(self, batch: Transitions) -> tuple[torch.Tensor, torch.Tensor] | None:
         """Normaliser statistics for ``compute``: the stored ones, or the first rollout's own moments."""
         return None if self.normalizer.initialised else self.normalizer.moments(*rollout_observations(batch))[:2]
 
     def successive_novelty(self, batch: Transitions) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(novelty(s_t), novelty(s_{t+1}))``, each ``(T, N)``, from one pass over the rollout:
-        ``s_{t+1}`` is ``x[t + 1]`` except after the last step and at episode ends."""
-        t, n = batch.shape
+        """``(novelty(s_t), novelty(s_{t+1}))``, each ``(T, N)``, from one pass over the rollout."""
         stats = self._compute_stats(batch)
-        own = own_successors(batch)
-        now = self.novelty(batch.flat("x"), stats).view(t, n)
-        nxt = torch.empty_like(now)
-        nxt[:-1] = now[1:]
-        nxt[own] = self.novelty(batch.next_x[own], stats)
-        return now, nxt
-
-    def compute(self, batch: Transitions) -> torch.Tensor:
-        return self.terms(batch)["bonus"]
+        return self.successive(batch, lambda x: self.novelty(x, stats))
 
     @torch.no_grad()
     def terms(self, batch: Transitions) -> dict[str, torch.Tensor]:
         """``bonus = RND(s_{t+1})``: one factor, the bonus itself."""
-        t, n = batch.shape
-        bonus = self.novelty(batch.flat("next_x"), self._compute_stats(batch)).view(t, n)
-        self._stats = {"bonus": bonus.mean().item(), "bonus_max": bonus.max().item()}
-        return {"bonus": bonus}
-
-    def stats(self) -> dict[str, float]:
-        return dict(self._stats)
+        _, bonus = self.successive_novelty(batch)
+        return self._record({"bonus": bonus})
 
     # ----------------------------------------------------------------------------- learning
 
@@ -259,7 +221,7 @@ class RND(Bonus):
         """Mean squared error of the predictor on (unnormalised) observations ``x``."""
         return self.prediction_error(x).pow(2).mean()
 
-    def update(self, batch: Transitions, policy: ActorCritic) -> dict[str, float]:
+    def update(self, batch: Transitions) -> dict[str, float]:
         """Merge the rollout into the observation statistics, then train the predictor on
         ``epochs`` random ``proportion`` subsets of the rollout's ``s_{t+1}``.
 
@@ -271,20 +233,9 @@ class RND(Bonus):
         k = max(1, round(cfg.proportion * len(nx)))
         losses = []
         for _ in range(cfg.epochs):
-            subset = torch.randperm(len(nx), generator=self.generator)[:k]
+            subset = self.permutation(len(nx))[:k]
             for idx in subset.chunk(min(cfg.updates_per_epoch, k)):
                 loss = self.predictor_loss(nx[idx])
-                self.optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                self.optimizer.step()
-                losses.append(loss.item())
-        return {"metric_loss": float(np.mean(losses)), "obs_count": float(self.normalizer.count)}
-
-    def get_extra_state(self) -> dict:
-        # copies: an optimizer's state_dict holds its live moment tensors, which a module
-        # loaded from this state would otherwise share (and both would step)
-        return {"optimizer": copy.deepcopy(self.optimizer.state_dict()), "generator": self.generator.get_state()}
-
-    def set_extra_state(self, state: dict) -> None:
-        self.optimizer.load_state_dict(copy.deepcopy(state["optimizer"]))
-        self.generator.set_state(state["generator"])
+                self.step(loss)
+                losses.append(loss.detach())
+        return {"metric_loss": torch.stack(losses).mean().item(), "obs_count": float(self.normalizer.count)}

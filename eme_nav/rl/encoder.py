@@ -1,4 +1,13 @@
-"""Observation encoders: Habitat's SimpleCNN over RGB-D (and optionally semantic categories)."""
+"""Observations into networks: the packed uint8 form they travel in, and Habitat's SimpleCNN.
+
+An observation crosses from the simulator to the learner's device as one uint8 image per
+agent, ``(H, W, P)`` (:func:`pack_observations`): RGB as it is rendered, depth as a 16-bit
+fraction of the sensor range in two bytes (0.15 mm steps at 10 m: as fine as the float it came
+from, for the network's purpose), and the category as ``id mod semantic_channels`` (255: none).
+On the device :func:`decode_observations` turns a packed batch into the float input of every
+network, ``(B, C, H, W)`` in [0, 1], channels-last in memory (the layout oneDNN and cuDNN
+convolve fastest, and the one the packed image already has).
+"""
 
 from __future__ import annotations
 
@@ -7,8 +16,12 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 from eme_nav.errors import ConfigError
+
+DEPTH_LEVELS = 65535  # the 16 bits of packed depth
+NO_CATEGORY = 255
 
 
 @dataclass(frozen=True)
@@ -18,7 +31,7 @@ class EncoderConfig:
     Attributes:
         rgb / depth: feed the RGB (scaled to [0, 1]) and depth (divided by ``max_depth``) images.
         semantic: feed the category image as ``semantic_channels`` hashed one-hot planes.
-        semantic_channels: planes for the semantic categories (category id modulo this).
+        semantic_channels: planes for the semantic categories (category id modulo this, <= 254).
         hidden: size of the embedding (the paper's Habitat hidden size, 512).
         max_depth: the depth sensor's range, for scaling.
     """
@@ -33,26 +46,84 @@ class EncoderConfig:
     def __post_init__(self) -> None:
         if not (self.rgb or self.depth or self.semantic):
             raise ConfigError("the encoder needs at least one of rgb, depth, semantic")
-        if self.hidden < 1 or self.semantic_channels < 1:
-            raise ConfigError(f"hidden and semantic_channels must be positive, got {self.hidden}, {self.semantic_channels}")
+        if self.hidden < 1 or not 1 <= self.semantic_channels < NO_CATEGORY:
+            raise ConfigError(f"hidden must be >= 1 and semantic_channels in 1..{NO_CATEGORY - 1}, "
+                              f"got {self.hidden}, {self.semantic_channels}")
 
     @property
     def channels(self) -> int:
+        """Planes of the decoded network input."""
         return 3 * self.rgb + self.depth + self.semantic_channels * self.semantic
 
+    @property
+    def packed_channels(self) -> int:
+        """Bytes per pixel of the packed observation."""
+        return 3 * self.rgb + 2 * self.depth + self.semantic
 
-def obs_to_tensor(obs: dict[str, np.ndarray | torch.Tensor], config: EncoderConfig) -> torch.Tensor:
-    """Batched observation dict (N, H, W, C) -> float tensor (N, C, H, W) in [0, 1]."""
-    planes = []
+
+def pack_observations(obs: dict[str, np.ndarray], config: EncoderConfig, out: torch.Tensor | None = None) -> torch.Tensor:
+    """Batched observation dict (N, H, W, ...) -> packed uint8 ``(N, H, W, P)`` on the CPU.
+
+    ``out`` (e.g. a pinned buffer for a fast copy to a GPU) is filled and returned when given.
+    """
+    parts = []
     if config.rgb:
-        planes.append(torch.as_tensor(obs["rgb"]).float().div_(255.0))
+        parts.append(np.asarray(obs["rgb"], np.uint8))
     if config.depth:
-        planes.append(torch.as_tensor(obs["depth"]).float().div_(config.max_depth).clamp_(0.0, 1.0))
+        depth = np.asarray(obs["depth"], np.float32)[..., 0]
+        q = np.rint(np.clip(depth * (1.0 / config.max_depth), 0.0, 1.0) * DEPTH_LEVELS).astype("<u2")
+        parts.append(q[..., None].view(np.uint8))  # (N, H, W, 2): low byte, high byte
     if config.semantic:
-        cat = torch.as_tensor(obs["category"]).long()[..., 0]
-        onehot = torch.nn.functional.one_hot(cat.remainder(config.semantic_channels), config.semantic_channels).float()
-        planes.append(onehot * (cat >= 0).unsqueeze(-1))
-    return torch.cat(planes, dim=-1).permute(0, 3, 1, 2).contiguous()
+        cat = np.asarray(obs["category"])[..., :1]
+        parts.append(np.where(cat >= 0, cat % config.semantic_channels, NO_CATEGORY).astype(np.uint8))
+    packed = torch.from_numpy(np.concatenate(parts, axis=-1))
+    if out is None:
+        return packed
+    return out.copy_(packed)
+
+
+def decode_observations(packed: torch.Tensor, config: EncoderConfig) -> torch.Tensor:
+    """Packed ``(..., H, W, P)`` uint8 -> float ``(B, C, H, W)`` in [0, 1], channels-last, on ``packed``'s device."""
+    p = packed.reshape(-1, *packed.shape[-3:])
+    planes = []
+    k = 0
+    if config.rgb:
+        planes.append(p[..., 0:3].float().div_(255.0))
+        k = 3
+    if config.depth:
+        planes.append((p[..., k + 1 : k + 2].float().mul_(256.0).add_(p[..., k : k + 1])).div_(DEPTH_LEVELS))
+        k += 2
+    if config.semantic:
+        cat = p[..., k].long()
+        onehot = F.one_hot(cat.clamp_max(config.semantic_channels - 1), config.semantic_channels).float()
+        planes.append(onehot.mul_((cat != NO_CATEGORY).unsqueeze(-1)))
+    return torch.cat(planes, dim=-1).permute(0, 3, 1, 2)
+
+
+def obs_to_tensor(obs: dict[str, np.ndarray], config: EncoderConfig) -> torch.Tensor:
+    """Batched observation dict -> the float network input on the CPU (pack, then decode)."""
+    return decode_observations(pack_observations(obs, config), config)
+
+
+class Convolutions(nn.Sequential):
+    """A stack of convolutions that runs under autocast when ``autocast_dtype`` is set
+    (:func:`eme_nav.rl.hardware.place` sets it), and always hands float32 to what follows:
+    heads and losses stay in full precision."""
+
+    autocast_dtype: torch.dtype | None = None
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.autocast_dtype is None:
+            return super().forward(x)
+        with torch.autocast(x.device.type, dtype=self.autocast_dtype):
+            y = super().forward(x)
+        return y.float()
+
+
+def conv_output_size(convs: nn.Module, in_channels: int, height: int, width: int) -> int:
+    """Features per sample after ``convs`` (which ends in a flatten)."""
+    with torch.no_grad():
+        return int(convs(torch.zeros(1, in_channels, height, width)).shape[1])
 
 
 class SimpleCNN(nn.Module):
@@ -63,15 +134,13 @@ class SimpleCNN(nn.Module):
 
     def __init__(self, in_channels: int, height: int, width: int, hidden: int = 512):
         super().__init__()
-        self.convs = nn.Sequential(
+        self.convs = Convolutions(
             nn.Conv2d(in_channels, 32, 8, stride=4), nn.ReLU(),
             nn.Conv2d(32, 64, 4, stride=2), nn.ReLU(),
             nn.Conv2d(64, 32, 3, stride=1), nn.ReLU(),
             nn.Flatten(),
         )
-        with torch.no_grad():
-            flat = self.convs(torch.zeros(1, in_channels, height, width)).shape[1]
-        self.fc = nn.Sequential(nn.Linear(flat, hidden), nn.ReLU())
+        self.fc = nn.Sequential(nn.Linear(conv_output_size(self.convs, in_channels, height, width), hidden), nn.ReLU())
         self.out_features = hidden
         for m in self.modules():
             if isinstance(m, (nn.Conv2d, nn.Linear)):

@@ -36,8 +36,12 @@ class ActorCritic(nn.Module):
     def hidden_size(self) -> int:
         return self.encoder_config.hidden if self.recurrent else 0
 
+    @property
+    def device(self) -> torch.device:
+        return self.actor.weight.device
+
     def initial_hidden(self, batch: int) -> torch.Tensor:
-        return torch.zeros(batch, self.hidden_size)
+        return torch.zeros(batch, self.hidden_size, device=self.device)
 
     def features(self, x: torch.Tensor, hidden: torch.Tensor, episode_start: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Features of ``x`` shaped ``(T*N, C, H, W)`` as ``T`` steps of ``N`` envs; ``hidden`` (N, h)."""
@@ -46,7 +50,7 @@ class ActorCritic(nn.Module):
             return z, hidden
         n = hidden.shape[0]
         z = z.view(-1, n, z.shape[-1])
-        starts = episode_start.view(-1, n).float()
+        starts = episode_start.view(-1, n).to(z.device, torch.float32)
         out = []
         h = hidden
         for t in range(z.shape[0]):  # reset at episode starts; T is the rollout length
@@ -61,11 +65,15 @@ class ActorCritic(nn.Module):
         return self.actor(f), self.critic(f).squeeze(-1), hidden
 
     def act(self, x, hidden, episode_start, generator: torch.Generator | None = None):
-        """Sample actions: ``(action, log_prob, value, logits, new hidden)``."""
+        """Sample actions: ``(action, log_prob, value, logits, new hidden)``.
+
+        Everything but the hidden state comes back on the CPU, where the actions are drawn
+        from the CPU ``generator``: the same seed draws the same actions on every device.
+        """
         logits, value, hidden = self(x, hidden, episode_start)
-        probs = torch.softmax(logits, -1)
-        action = torch.multinomial(probs, 1, generator=generator).squeeze(-1)
-        logp = torch.log_softmax(logits, -1).gather(-1, action.unsqueeze(-1)).squeeze(-1)
+        out = torch.cat([logits.float(), value.float().unsqueeze(-1)], -1).cpu()  # one transfer from a GPU
+        logits, value = out[:, :-1], out[:, -1]
+        action, logp = sample_actions(logits, generator)
         return action, logp, value, logits, hidden
 
     def evaluate(self, x, hidden, episode_start, action):
@@ -73,6 +81,12 @@ class ActorCritic(nn.Module):
         logits, value, _ = self(x, hidden, episode_start)
         dist = Categorical(logits=logits)
         return dist.log_prob(action), dist.entropy(), value, logits
+
+
+def sample_actions(logits: torch.Tensor, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(action, log_prob)`` drawn from categorical ``logits``."""
+    action = torch.multinomial(torch.softmax(logits, -1), 1, generator=generator).squeeze(-1)
+    return action, torch.log_softmax(logits, -1).gather(-1, action.unsqueeze(-1)).squeeze(-1)
 
 
 def count_parameters(module: nn.Module) -> int:

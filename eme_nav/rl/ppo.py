@@ -1,14 +1,15 @@
 """PPO's maths as functions of their inputs: returns/advantages and one update over a batch.
 
 No hidden state lives here, so that a DD-PPO style learner can all-reduce the gradients
-(between ``backward`` and ``step``) and the running statistics it is handed.
+(between ``backward`` and ``step``) and the running statistics it is handed. The update runs
+on whatever device its policy and batch are on; diagnostics are gathered on the device and
+read back once per update (no synchronisation per minibatch).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
 import torch
 from torch import nn
 
@@ -105,9 +106,12 @@ def ppo_update(policy: ActorCritic, optimizer: torch.optim.Optimizer, batch: PPO
     feed-forward ones into random minibatches of steps.
     """
     t, n = batch.actions.shape
-    stats: dict[str, list[float]] = {k: [] for k in ("policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac")}
+    device = batch.x.device
+    stats: dict[str, list[torch.Tensor]] = {k: [] for k in ("policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac")}
+    no_hidden = torch.zeros(0, 0, device=device)
     for _ in range(config.epochs):
         for mb in _minibatches(policy.recurrent, t, n, config.num_minibatches, generator):
+            mb = mb.to(device)
             if policy.recurrent:
                 envs = mb
                 x = batch.x[:, envs].reshape(-1, *batch.x.shape[2:])
@@ -116,8 +120,7 @@ def ppo_update(policy: ActorCritic, optimizer: torch.optim.Optimizer, batch: PPO
             else:
                 flat_x = batch.x.reshape(-1, *batch.x.shape[2:])
                 sel = lambda a: a.reshape(-1)[mb]  # noqa: E731
-                logp, entropy, value, _ = policy.evaluate(flat_x[mb], torch.zeros(len(mb), 0), sel(batch.episode_start),
-                                                          sel(batch.actions))
+                logp, entropy, value, _ = policy.evaluate(flat_x[mb], no_hidden, sel(batch.episode_start), sel(batch.actions))
             old_logp, adv, ret, old_v = sel(batch.logprobs), sel(batch.advantages), sel(batch.returns), sel(batch.values)
             if config.normalize_advantages and adv.numel() > 1:
                 adv = (adv - adv.mean()) / (adv.std() + 1e-8)
@@ -135,12 +138,13 @@ def ppo_update(policy: ActorCritic, optimizer: torch.optim.Optimizer, batch: PPO
             nn.utils.clip_grad_norm_(policy.parameters(), config.max_grad_norm)
             optimizer.step()
             with torch.no_grad():
-                stats["policy_loss"].append(policy_loss.item())
-                stats["value_loss"].append(value_loss.item())
-                stats["entropy"].append(entropy.mean().item())
-                stats["approx_kl"].append(((ratio - 1) - logratio).mean().item())
-                stats["clipfrac"].append(((ratio - 1.0).abs() > clip).float().mean().item())
-    out = {k: float(np.mean(v)) for k, v in stats.items()}
+                stats["policy_loss"].append(policy_loss.detach())
+                stats["value_loss"].append(value_loss.detach())
+                stats["entropy"].append(entropy.mean())
+                stats["approx_kl"].append(((ratio - 1) - logratio).mean())
+                stats["clipfrac"].append(((ratio - 1.0).abs() > clip).float().mean())
+    means = torch.stack([torch.stack(v).mean() for v in stats.values()]).tolist()  # one read-back
+    out = dict(zip(stats, means))
     out["explained_variance"] = explained_variance(batch.values, batch.returns)
     out["clip"] = clip
     return out
@@ -157,57 +161,3 @@ def _minibatches(recurrent: bool, t: int, n: int, k: int, generator: torch.Gener
         return [c for c in torch.chunk(perm, min(k, n)) if c.numel()]
     perm = torch.randperm(t * n, generator=generator)
     return [c for c in torch.chunk(perm, min(k, t * n)) if c.numel()]
-
-
-class RunningMeanStd:
-    """Running mean and variance (Chan's parallel update): mergeable across workers."""
-
-    def __init__(self, shape: tuple[int, ...] = ()):
-        self.mean = np.zeros(shape, np.float64)
-        self.var = np.ones(shape, np.float64)
-        self.count = 1e-4
-
-    def update(self, x: np.ndarray) -> None:
-        x = np.asarray(x, np.float64)
-        self.merge(x.mean(0), x.var(0), x.shape[0])
-
-    def merge(self, mean: np.ndarray, var: np.ndarray, count: float) -> None:
-        delta = mean - self.mean
-        total = self.count + count
-        self.mean = self.mean + delta * count / total
-        self.var = (self.var * self.count + var * count + delta**2 * self.count * count / total) / total
-        self.count = total
-
-    def state_dict(self) -> dict:
-        return {"mean": self.mean, "var": self.var, "count": self.count}
-
-    def load_state_dict(self, state: dict) -> None:
-        self.mean, self.var, self.count = np.asarray(state["mean"]), np.asarray(state["var"]), float(state["count"])
-
-
-class RewardNormalizer:
-    """Scale a reward stream by the running std of its discounted return (RND's recipe).
-
-    Kept by the learner, not by the bonus: every bonus gets the same normalisation.
-    """
-
-    def __init__(self, gamma: float, num_envs: int):
-        self.gamma = gamma
-        self.returns = np.zeros(num_envs)
-        self.stats = RunningMeanStd()
-
-    def __call__(self, rewards: torch.Tensor) -> torch.Tensor:
-        r = rewards.numpy().astype(np.float64)
-        disc = np.empty_like(r)
-        for t in range(r.shape[0]):
-            self.returns = self.returns * self.gamma + r[t]
-            disc[t] = self.returns
-        self.stats.update(disc.reshape(-1))
-        return rewards / float(np.sqrt(self.stats.var) + 1e-8)
-
-    def state_dict(self) -> dict:
-        return {"returns": self.returns, "stats": self.stats.state_dict()}
-
-    def load_state_dict(self, state: dict) -> None:
-        self.returns = np.asarray(state["returns"])
-        self.stats.load_state_dict(state["stats"])

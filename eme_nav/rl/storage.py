@@ -3,6 +3,10 @@
 ``next_x[t]`` is the observation that *followed* step ``t`` — at an episode end that is the
 finished episode's true terminal observation (from the vector env's ``final_obs``), not the
 next episode's first one, which is what ``x[t + 1]`` holds there.
+
+Observations live where the update runs (``device``), decoded once as they arrive and stored
+channels-last, so every network reads them without another copy; the per-step scalars are
+written on the CPU and moved to the device once per rollout (:meth:`RolloutStorage.transitions`).
 """
 
 from __future__ import annotations
@@ -17,11 +21,12 @@ class Transitions:
     """One rollout, every tensor ``(T, N, ...)``.
 
     Attributes:
-        x / next_x: encoder inputs of ``s_t`` and ``s_{t+1}`` (float, (T, N, C, H, W)).
+        x / next_x: encoder inputs of ``s_t`` and ``s_{t+1}`` (float, (T, N, C, H, W), channels-last).
         actions: ``a_t`` (long). rewards: extrinsic ``r_{t+1}`` (0 in reward-free runs).
         dones: the episode ended after step ``t`` (terminated or truncated).
         episode_start: ``s_t`` is the first state of its episode.
-        poses / next_poses: ``(x, y, z, yaw°)`` of ``s_t`` / ``s_{t+1}``, for episodic counts.
+        poses / next_poses: ``(x, y, z, yaw°)`` of ``s_t`` / ``s_{t+1}``, for episodic counts (CPU).
+        logits: the acting policy's action logits at ``s_t`` (T, N, A), where they were kept.
     """
 
     x: torch.Tensor
@@ -32,28 +37,49 @@ class Transitions:
     episode_start: torch.Tensor
     poses: torch.Tensor
     next_poses: torch.Tensor
+    logits: torch.Tensor | None = None
 
     @property
     def shape(self) -> tuple[int, int]:
         return tuple(self.actions.shape)  # type: ignore[return-value]
 
+    @property
+    def device(self) -> torch.device:
+        return self.x.device
+
     def flat(self, name: str) -> torch.Tensor:
-        """``name`` reshaped to ``(T*N, ...)``."""
+        """``name`` reshaped to ``(T*N, ...)`` (a view for the rollout's own tensors)."""
         t = getattr(self, name)
         return t.reshape(-1, *t.shape[2:])
+
+    def own_successors(self) -> torch.Tensor:
+        """``(T, N)`` mask of the steps whose ``s_{t+1}`` is not ``x[t + 1]``: episode ends and the last step."""
+        own = self.dones.clone()
+        own[-1] = True
+        return own
+
+
+def channels_last_zeros(*lead: int, shape: tuple[int, int, int], device: torch.device | str = "cpu") -> torch.Tensor:
+    """Zeros ``(*lead, C, H, W)`` laid out channels-last: rows slice and flatten without copies."""
+    c, h, w = shape
+    n = len(lead)
+    return torch.zeros(*lead, h, w, c, device=device).permute(*range(n), n + 2, n, n + 1)
 
 
 class RolloutStorage:
     """Fixed-size buffers for ``num_steps`` steps of ``num_envs`` environments."""
 
-    def __init__(self, num_steps: int, num_envs: int, obs_shape: tuple[int, ...], num_actions: int, hidden_size: int = 0):
+    def __init__(self, num_steps: int, num_envs: int, obs_shape: tuple[int, int, int], num_actions: int,
+                 hidden_size: int = 0, device: torch.device | str = "cpu"):
         t, n = num_steps, num_envs
         self.num_steps, self.num_envs = t, n
-        self.x = torch.zeros(t, n, *obs_shape)
-        self.next_x = torch.zeros(t, n, *obs_shape)
+        self.device = torch.device(device)
+        self.x = channels_last_zeros(t, n, shape=obs_shape, device=self.device)
+        self.next_x = channels_last_zeros(t, n, shape=obs_shape, device=self.device)
         self.actions = torch.zeros(t, n, dtype=torch.long)
         self.logprobs = torch.zeros(t, n)
         self.values = torch.zeros(t, n)
+        self.logits = torch.zeros(t, n, num_actions)
         self.rewards = torch.zeros(t, n)
         self.terminated = torch.zeros(t, n, dtype=torch.bool)
         self.truncated = torch.zeros(t, n, dtype=torch.bool)
@@ -61,15 +87,20 @@ class RolloutStorage:
         self.poses = torch.zeros(t, n, 4)
         self.next_poses = torch.zeros(t, n, 4)
         self.bootstrap = torch.zeros(t, n)  # V(terminal observation) where an episode was truncated
-        self.hidden0 = torch.zeros(n, hidden_size)
+        self.hidden0 = torch.zeros(n, hidden_size, device=self.device)
         self.last_value = torch.zeros(n)
 
     @property
     def dones(self) -> torch.Tensor:
         return self.terminated | self.truncated
 
+    def on_device(self, name: str) -> torch.Tensor:
+        """A per-step CPU tensor on the update's device (the tensor itself on the CPU)."""
+        return getattr(self, name).to(self.device, non_blocking=True)
+
     def transitions(self) -> Transitions:
         return Transitions(
-            x=self.x, next_x=self.next_x, actions=self.actions, rewards=self.rewards, dones=self.dones,
-            episode_start=self.episode_start, poses=self.poses, next_poses=self.next_poses,
+            x=self.x, next_x=self.next_x, actions=self.on_device("actions"), rewards=self.on_device("rewards"),
+            dones=self.dones.to(self.device), episode_start=self.on_device("episode_start"),
+            poses=self.poses, next_poses=self.next_poses, logits=self.on_device("logits"),
         )

@@ -8,6 +8,7 @@ reuses this loop rather than a copy of it.
 
 from __future__ import annotations
 
+import pickle
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Protocol
@@ -22,30 +23,36 @@ from eme_nav.bonus.registry import make_bonus
 from eme_nav.env.core import EnvConfig
 from eme_nav.env.vector import ExploreVectorEnv
 from eme_nav.errors import ConfigError
-from eme_nav.rl.encoder import obs_to_tensor
+from eme_nav.rl.encoder import decode_observations, pack_observations
+from eme_nav.rl.hardware import Hardware, place, torch_threads
 from eme_nav.scene.catalog import list_scenes
 from eme_nav.sim.agent import ACTIONS
-from eme_nav.training.train import TrainConfig, build_policy, write_json_atomic
+from eme_nav.training.train import TrainConfig, build_policy, load_checkpoint, write_json_atomic
 from eme_nav.viz.plots import plot_curves
 from eme_nav.viz.sheets import contact_sheet
 from eme_nav.viz.topdown import topdown_image, write_png
 
 
 class PolicyAgent:
-    """A trained checkpoint acting through the reference agents' interface (actions sampled)."""
+    """A trained checkpoint acting through the reference agents' interface (actions sampled).
 
-    def __init__(self, checkpoint: str | Path):
+    It runs on ``hardware``'s device and precision whatever the checkpoint was trained on (a
+    CUDA-trained checkpoint evaluates on a machine without a GPU)."""
+
+    def __init__(self, checkpoint: str | Path, hardware: Hardware = Hardware()):
         path = Path(checkpoint)
         if not path.is_file():
             raise ConfigError(f"checkpoint not found: {path} (train one with `eme-nav train ... --out RUN`; it is RUN/ckpt.pt)")
+        self.device = hardware.torch_device()
+        self.hardware = hardware
         try:
-            state = torch.load(path, weights_only=False, map_location="cpu")
+            state = load_checkpoint(path)
             self.config = TrainConfig.from_json(state["config"])
             self.num_actions = int(state["num_actions"])
-            self.policy = build_policy(self.config, self.num_actions)
+            self.policy = place(build_policy(self.config, self.num_actions), self.device, hardware.precision)
             self.policy.load_state_dict(state["policy"])
             self._bonus_state = state["bonus"]
-        except (KeyError, RuntimeError, EOFError, ValueError) as exc:
+        except (KeyError, RuntimeError, EOFError, ValueError, pickle.UnpicklingError) as exc:
             raise ConfigError(f"{path} is not an eme-nav checkpoint ({exc})") from exc
         self.path = path
         self.policy.eval()
@@ -61,7 +68,8 @@ class PolicyAgent:
         """The run's trained bonus for one env (fresh episodic state), or None for plain PPO."""
         if self.config.bonus == "none":
             return None
-        bonus = make_bonus(self.config.bonus, self.config.bonus_spec(self.num_actions, 1))
+        bonus = place(make_bonus(self.config.bonus, self.config.bonus_spec(self.num_actions, 1)), self.device,
+                      self.hardware.precision)
         try:
             bonus.load_state_dict(self._bonus_state)
         except (KeyError, RuntimeError) as exc:
@@ -70,7 +78,7 @@ class PolicyAgent:
 
     @torch.no_grad()
     def act(self, obs: dict[str, np.ndarray], info: dict) -> np.ndarray:
-        x = obs_to_tensor(obs, self._encoder)
+        x = decode_observations(pack_observations(obs, self._encoder).to(self.device), self._encoder)
         action, _, _, _, self._hidden = self.policy.act(x, self._hidden, self._start, self._generator)
         self._start = torch.zeros_like(self._start)
         return action.numpy()
@@ -103,12 +111,12 @@ class Episode:
     screen_in_view: float | None = None  # with the Noisy-TV: share of steps with the screen in sight
 
 
-def make_agent(checkpoint: str | Path | None, agent: str | None):
+def make_agent(checkpoint: str | Path | None, agent: str | None, hardware: Hardware = Hardware()):
     """The agent to evaluate and the env config it needs (a checkpoint fixes the resolution)."""
     if (checkpoint is None) == (agent is None):
         raise ConfigError("give exactly one of --checkpoint CKPT or --agent random|frontier")
     if checkpoint is not None:
-        policy = PolicyAgent(checkpoint)
+        policy = PolicyAgent(checkpoint, hardware)
         return policy, policy.config.env_config()
     if agent not in AGENTS:
         raise ConfigError(f"unknown agent {agent!r}: choose one of {', '.join(AGENTS)}")
@@ -128,6 +136,14 @@ def evaluate(agent, scenes, episodes: int, seed: int, env_config: EnvConfig, out
     """
     if episodes < 1:
         raise ConfigError(f"--episodes must be >= 1, got {episodes}")
+    threads = agent.hardware.rollout_threads if isinstance(agent, PolicyAgent) else 1
+    with torch_threads(threads):  # the policy acts between ray casts, as in a training rollout
+        return _evaluate(agent, scenes, episodes, seed, env_config, out, progress, episode_steps, noisy_tv, observer,
+                         sheet_every)
+
+
+def _evaluate(agent, scenes, episodes: int, seed: int, env_config: EnvConfig, out: str | Path | None, progress: bool,
+              episode_steps: int | None, noisy_tv: bool, observer: EpisodeObserver | None, sheet_every: int) -> dict:
     if sheet_every < 1:
         raise ConfigError(f"sheet_every must be >= 1, got {sheet_every}")
     if episode_steps is not None:

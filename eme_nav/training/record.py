@@ -21,7 +21,8 @@ from eme_nav.bonus.base import Bonus
 from eme_nav.env.vector import ExploreVectorEnv
 from eme_nav.errors import ConfigError
 from eme_nav.render.renderer import Renderer
-from eme_nav.rl.encoder import EncoderConfig, obs_to_tensor
+from eme_nav.rl.encoder import EncoderConfig, decode_observations, pack_observations
+from eme_nav.rl.hardware import Hardware
 from eme_nav.rl.storage import Transitions
 from eme_nav.scene.catalog import list_scenes
 from eme_nav.training.evaluate import PolicyAgent, evaluate, make_agent
@@ -169,7 +170,7 @@ class RerunObserver:
         self.s.runs += self.runs
         self.collisions: list[list[np.ndarray]] = [[] for _ in self.runs]
         self.t = 0
-        self.x, self.poses, self.actions = [], [], []  # the bonus's inputs (half precision: 500 steps stay small)
+        self.x, self.poses, self.actions = [], [], []  # the bonus's inputs (packed uint8: 500 steps stay small)
         self._keep(obs)
         self._log(env, info)
 
@@ -181,7 +182,7 @@ class RerunObserver:
     def _keep(self, obs: dict[str, np.ndarray], actions: np.ndarray | None = None) -> None:
         if self.bonus is None:
             return
-        self.x.append(obs_to_tensor(obs, self.encoder).half())
+        self.x.append(pack_observations(obs, self.encoder))
         self.poses.append(obs["pose"])
         if actions is not None:
             self.actions.append(np.asarray(actions))
@@ -217,17 +218,20 @@ class RerunObserver:
         """The bonus and its factors for every transition, one episode at a time (fresh episodic counts)."""
         if self.bonus is None or not self.actions:
             return
-        x = torch.stack(self.x).float()  # (T+1, N, C, H, W)
+        device = next(self.bonus.parameters()).device
+        packed = torch.stack(self.x)  # (T+1, N, H, W, P)
+        x = decode_observations(packed.to(device), self.encoder).view(*packed.shape[:2], -1, *packed.shape[2:4])
         poses = torch.as_tensor(np.stack(self.poses))
-        actions = torch.as_tensor(np.stack(self.actions), dtype=torch.long)
+        actions = torch.as_tensor(np.stack(self.actions), dtype=torch.long, device=device)
         steps = np.arange(1, len(actions) + 1)  # b_{t+1} belongs to the step that reached s_{t+1}
         rec = self.s.rec
         for i, run in enumerate(self.runs):
             T = len(actions)
             batch = Transitions(
-                x=x[:-1, i : i + 1], next_x=x[1:, i : i + 1], actions=actions[:, i : i + 1], rewards=torch.zeros(T, 1),
-                dones=torch.as_tensor(np.arange(T) == T - 1).unsqueeze(1),
-                episode_start=torch.as_tensor(np.arange(T) == 0).unsqueeze(1),
+                x=x[:-1, i : i + 1], next_x=x[1:, i : i + 1], actions=actions[:, i : i + 1],
+                rewards=torch.zeros(T, 1, device=device),
+                dones=torch.as_tensor(np.arange(T) == T - 1, device=device).unsqueeze(1),
+                episode_start=torch.as_tensor(np.arange(T) == 0, device=device).unsqueeze(1),
                 poses=poses[:-1, i : i + 1], next_poses=poses[1:, i : i + 1],
             )
             color = self.colors[i]
@@ -237,13 +241,13 @@ class RerunObserver:
                     self.s.plots.append(plot)
                 rl.series_name(rec, f"plots/{plot}/{run}", run, color)
                 rec.send_columns(f"plots/{plot}/{run}", indexes=[rr.TimeColumn(TIMELINE, sequence=steps)],
-                                 columns=rr.Scalars.columns(scalars=values[:, 0].double().numpy()))
+                                 columns=rr.Scalars.columns(scalars=values[:, 0].double().cpu().numpy()))
         self.x, self.poses, self.actions = [], [], []
 
 
 def record(methods: list[tuple[str, str]], scene: str | Path, episodes: int, seed: int, out: str | Path,
            steps: int = 500, labels: list[str] | None = None, config: RecordConfig = RecordConfig(),
-           progress: bool = True) -> dict:
+           progress: bool = True, hardware: Hardware = Hardware()) -> dict:
     """Record every method's ``episodes`` episodes of ``scene`` into ``out``; returns a summary.
 
     ``methods`` are ``("checkpoint", path)`` or ``("agent", name)`` pairs in order; ``labels``
@@ -256,7 +260,8 @@ def record(methods: list[tuple[str, str]], scene: str | Path, episodes: int, see
     paths = list_scenes(scene)
     if len(paths) != 1:
         raise ConfigError(f"--scene {scene} holds {len(paths)} scenes: record one scene (a scene folder or mesh file)")
-    agents = [make_agent(value if kind == "checkpoint" else None, value if kind == "agent" else None) for kind, value in methods]
+    agents = [make_agent(value if kind == "checkpoint" else None, value if kind == "agent" else None, hardware)
+              for kind, value in methods]
     if labels is None:
         labels = [a.config.bonus if isinstance(a, PolicyAgent) else value for (a, _), (_, value) in zip(agents, methods)]
         labels = [lab if labels.count(lab) == 1 else f"{lab}{labels[:k].count(lab)}" for k, lab in enumerate(labels)]

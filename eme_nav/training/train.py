@@ -4,6 +4,10 @@ Per update: roll out ``num_steps`` x ``num_envs``; compute the bonus of every tr
 normalise it; add it (and, where an episode was truncated, ``gamma * V(terminal obs)``) to the
 extrinsic reward; GAE; PPO epochs; train the bonus. The bonus is computed *before* returns and
 advantages, so it reaches the gradient (the trap in FIELD_NOTES §1).
+
+The networks live on ``Hardware.device``; the environments render on the CPU and their
+observations cross packed as uint8. The rollout runs torch on ``rollout_threads`` so the ray
+caster keeps the cores, the learner's phases on ``torch_threads`` (:mod:`eme_nav.rl.hardware`).
 """
 
 from __future__ import annotations
@@ -25,9 +29,11 @@ from eme_nav.env.core import EnvConfig
 from eme_nav.env.vector import ExploreVectorEnv
 from eme_nav.errors import ConfigError
 from eme_nav.render.camera import CameraConfig
-from eme_nav.rl.encoder import EncoderConfig, obs_to_tensor
+from eme_nav.rl.encoder import EncoderConfig, decode_observations, pack_observations
+from eme_nav.rl.hardware import Hardware, place, torch_threads
+from eme_nav.rl.normalize import RewardNormalizer
 from eme_nav.rl.policy import ActorCritic
-from eme_nav.rl.ppo import PPOBatch, PPOConfig, RewardNormalizer, compute_gae, ppo_update
+from eme_nav.rl.ppo import PPOBatch, PPOConfig, compute_gae, ppo_update
 from eme_nav.rl.storage import RolloutStorage
 from eme_nav.sim.simulator import SimConfig
 
@@ -124,8 +130,21 @@ class TrainConfig:
 
 
 def build_policy(config: TrainConfig, num_actions: int) -> ActorCritic:
-    torch.manual_seed(config.seed)
-    return ActorCritic(config.encoder_config(), config.resolution, config.resolution, num_actions, config.recurrent)
+    """The run's policy, initialised from its seed (on the CPU, in float32; :func:`place` moves it)."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(config.seed)
+        return ActorCritic(config.encoder_config(), config.resolution, config.resolution, num_actions, config.recurrent)
+
+
+def load_checkpoint(path: Path) -> dict:
+    """A checkpoint's state on the CPU, whatever device wrote it; never unpickles code."""
+    return torch.load(path, map_location="cpu", weights_only=True)
+
+
+def synchronize(device: torch.device) -> None:
+    """Wait for the device's queued work, so that a phase's wall time is its own."""
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
 
 
 def save_atomic(obj, path: Path) -> None:
@@ -187,22 +206,45 @@ def advantages_and_returns(storage: RolloutStorage, bonus: torch.Tensor, last_va
                            ppo: PPOConfig) -> tuple[torch.Tensor, torch.Tensor]:
     """GAE on ``extrinsic + bonus`` rewards, bootstrapping truncated episodes from ``V(terminal obs)``.
 
-    The bonus enters here, before the advantages, so it reaches the policy gradient.
+    The bonus enters here, before the advantages, so it reaches the policy gradient. The
+    recursion runs on the CPU (``T x N`` numbers); the results go where ``bonus`` was.
     """
-    rewards = storage.rewards + bonus + ppo.gamma * storage.bootstrap * storage.truncated
-    return compute_gae(rewards, storage.values, storage.dones, last_value, ppo.gamma, ppo.gae_lambda)
+    rewards = storage.rewards + bonus.cpu() + ppo.gamma * storage.bootstrap * storage.truncated
+    adv, ret = compute_gae(rewards, storage.values, storage.dones, last_value.cpu(), ppo.gamma, ppo.gae_lambda)
+    return adv.to(bonus.device), ret.to(bonus.device)
 
 
 class Rollout:
-    """The live side of training: the envs' current observations, episode starts and GRU state."""
+    """The live side of training: the envs' current observations, episode starts and GRU state.
+
+    ``time_env`` / ``time_policy`` add up the seconds spent stepping the environments and in
+    everything else of the rollout (packing, moving and decoding observations, the policy).
+    """
 
     def __init__(self, envs: ExploreVectorEnv, encoder: EncoderConfig, seed: int, hidden: torch.Tensor):
         self.envs, self.encoder = envs, encoder
+        self.device = hidden.device
+        self._pinned = None
         obs, _ = envs.reset(seed=seed)
-        self.x = obs_to_tensor(obs, encoder)
+        self.x = self.network_input(obs)
         self.pose = torch.as_tensor(obs["pose"])
         self.episode_start = torch.ones(envs.num_envs, dtype=torch.bool)
         self.hidden = hidden
+        self.time_env = self.time_policy = 0.0
+
+    def network_input(self, obs: dict[str, np.ndarray]) -> torch.Tensor:
+        """Observations packed as uint8 on the CPU, moved to the device (through pinned memory
+        to a GPU) and decoded there into the networks' float input."""
+        if self.device.type != "cuda":
+            return decode_observations(pack_observations(obs, self.encoder), self.encoder)
+        n = len(obs["rgb" if "rgb" in obs else "depth"])
+        if self._pinned is None or len(self._pinned) != n:
+            packed = pack_observations(obs, self.encoder).pin_memory()
+            if n == self.envs.num_envs:  # the per-step buffer, reused (the copy finishes before the next step)
+                self._pinned = packed
+        else:
+            packed = pack_observations(obs, self.encoder, out=self._pinned)
+        return decode_observations(packed.to(self.device, non_blocking=True), self.encoder)
 
     def collect(self, policy: ActorCritic, storage: RolloutStorage, generator: torch.Generator):
         """Fill ``storage`` with one rollout; returns (finished episodes' (coverage, m²), last info, V(last obs)).
@@ -210,44 +252,57 @@ class Rollout:
         ``storage.next_x[t]`` is the true next observation: at an episode end, the vector env's
         ``final_obs``; truncated episodes also get ``storage.bootstrap[t] = V(final obs)``.
         """
-        enc = self.encoder
         storage.hidden0 = self.hidden.clone()
         storage.bootstrap.zero_()
         finished: list[tuple[float, float]] = []
         info: dict = {}
+        clock = time.perf_counter
         for t in range(storage.num_steps):
+            start = clock()
             with torch.no_grad():
-                action, logp, value, _, self.hidden = policy.act(self.x, self.hidden, self.episode_start, generator)
+                action, logp, value, logits, self.hidden = policy.act(self.x, self.hidden, self.episode_start, generator)
+            acted = clock()
             next_obs, reward, terminated, truncated, info = self.envs.step(action.numpy())
+            stepped = clock()
+            self.time_env += stepped - acted
             storage.x[t], storage.poses[t], storage.episode_start[t] = self.x, self.pose, self.episode_start
-            storage.actions[t], storage.logprobs[t], storage.values[t] = action, logp, value
+            storage.actions[t], storage.logprobs[t], storage.values[t], storage.logits[t] = action, logp, value, logits
             storage.rewards[t] = torch.as_tensor(reward, dtype=torch.float32)
             storage.terminated[t] = torch.as_tensor(terminated)
             storage.truncated[t] = torch.as_tensor(truncated)
-            self.x = obs_to_tensor(next_obs, enc)
+            self.x = self.network_input(next_obs)
             self.pose = torch.as_tensor(next_obs["pose"])
             storage.next_x[t], storage.next_poses[t] = self.x, self.pose
             done = np.flatnonzero(terminated | truncated)
             if done.size:  # the true last observation of each finished episode
                 finals = {k: np.stack([info["final_obs"][i][k] for i in done]) for k in next_obs}
-                storage.next_x[t, done] = obs_to_tensor(finals, enc)
+                storage.next_x[t, done] = self.network_input(finals)
                 storage.next_poses[t, done] = torch.as_tensor(finals["pose"])
                 cut = done[truncated[done]]
                 if cut.size:
+                    rows = torch.as_tensor(cut, device=self.device)
                     with torch.no_grad():
-                        _, v_end, _ = policy(storage.next_x[t, cut], self.hidden[cut], torch.zeros(len(cut), dtype=torch.bool))
-                    storage.bootstrap[t, cut] = v_end
+                        _, v_end, _ = policy(storage.next_x[t, rows], self.hidden[rows],
+                                             torch.zeros(len(cut), dtype=torch.bool))
+                    storage.bootstrap[t, cut] = v_end.float().cpu()
                 final = info["final_info"]
                 finished += [(float(final["coverage"][i]), float(final["explored_m2"][i])) for i in done]
             self.episode_start = torch.as_tensor(terminated | truncated)
+            self.time_policy += (acted - start) + (clock() - stepped)
+        start = clock()
         with torch.no_grad():
             _, last_value, _ = policy(self.x, self.hidden, self.episode_start)
+        last_value = last_value.float().cpu()
+        self.time_policy += clock() - start
         return finished, info, last_value
 
 
-def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True) -> Path:
-    """Train and return the final checkpoint path. ``resume`` continues from ``out/ckpt.pt``."""
+def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True,
+          hardware: Hardware = Hardware()) -> Path:
+    """Train and return the final checkpoint path. ``resume`` continues from ``out/ckpt.pt``
+    (on any device: ``hardware`` is how this process computes, not part of the run's identity)."""
     out = Path(out)
+    device = hardware.torch_device()
     out.mkdir(parents=True, exist_ok=True)
     ckpt_path = out / CHECKPOINT
     state = None
@@ -257,19 +312,19 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
         saved = TrainConfig.from_json(json.loads((out / "config.json").read_text()))
         if saved != config:
             raise ConfigError(f"--resume: the config differs from {out / 'config.json'}; resume with the same settings")
-        state = torch.load(ckpt_path, weights_only=False)
-    write_json_atomic(config.to_json(), out / "config.json")
+        state = load_checkpoint(ckpt_path)
+    write_json_atomic({**config.to_json(), "hardware": hardware.describe()}, out / "config.json")
 
     ppo = config.ppo
     envs = ExploreVectorEnv(config.num_envs, config.scenes, config.env_config())
     if config.preload_scenes:
         envs.core.preload()
     num_actions = int(envs.single_action_space.n)
-    policy = build_policy(config, num_actions)
+    policy = place(build_policy(config, num_actions), device, hardware.precision)
     optimizer = torch.optim.Adam(policy.parameters(), lr=ppo.lr, eps=ppo.eps)
     enc = config.encoder_config()
     res = config.resolution
-    bonus = make_bonus(config.bonus, config.bonus_spec(num_actions))
+    bonus = place(make_bonus(config.bonus, config.bonus_spec(num_actions)), device, hardware.precision)
     normalizer = RewardNormalizer(ppo.gamma, config.num_envs)
     generator = torch.Generator().manual_seed(config.seed)
     start_update, global_step = 0, 0
@@ -282,26 +337,33 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
         start_update, global_step = state["update"], state["global_step"]
     log = MetricsLog(out, start_update if state is not None else None)
 
-    storage = RolloutStorage(ppo.num_steps, config.num_envs, (enc.channels, res, res), num_actions, policy.hidden_size)
+    storage = RolloutStorage(ppo.num_steps, config.num_envs, (enc.channels, res, res), num_actions, policy.hidden_size,
+                             device=device)
     rollout = Rollout(envs, enc, seed=config.seed + 7919 * start_update, hidden=policy.initial_hidden(config.num_envs))
     bar = tqdm(total=config.num_updates * config.num_envs * ppo.num_steps, initial=global_step, unit="step",
                desc=f"train {config.bonus}", disable=not progress)
     t0, steps0 = time.perf_counter(), global_step
     for update in range(start_update, config.num_updates):
         t_roll = time.perf_counter()
-        finished, info, last_value = rollout.collect(policy, storage, generator)
-        t_bonus = time.perf_counter()
-        transitions = storage.transitions()
-        raw_bonus = bonus.compute(transitions)
-        scaled = normalizer(raw_bonus) if config.normalize_bonus and config.bonus != "none" else raw_bonus
-        advantages, returns = advantages_and_returns(storage, config.coef * scaled, last_value, ppo)
-        t_ppo = time.perf_counter()
-        stats = ppo_update(policy, optimizer, PPOBatch(storage.x, storage.actions, storage.logprobs, storage.values,
-                                                        advantages, returns, storage.episode_start, storage.hidden0),
-                           ppo, ppo.clip_at(update / config.num_updates), generator)
-        t_update = time.perf_counter()
-        bonus_metrics = bonus.update(transitions, policy)
-        t_end = time.perf_counter()
+        rollout.time_env = rollout.time_policy = 0.0
+        with torch_threads(hardware.rollout_threads):
+            finished, info, last_value = rollout.collect(policy, storage, generator)
+        with torch_threads(hardware.learner_threads):
+            t_bonus = time.perf_counter()
+            transitions = storage.transitions()
+            raw_bonus = bonus.compute(transitions)
+            scaled = normalizer(raw_bonus) if config.normalize_bonus and config.bonus != "none" else raw_bonus
+            advantages, returns = advantages_and_returns(storage, config.coef * scaled, last_value, ppo)
+            synchronize(device)
+            t_ppo = time.perf_counter()
+            batch = PPOBatch(storage.x, transitions.actions, storage.on_device("logprobs"), storage.on_device("values"),
+                             advantages, returns, transitions.episode_start, storage.hidden0)
+            stats = ppo_update(policy, optimizer, batch, ppo, ppo.clip_at(update / config.num_updates), generator)
+            synchronize(device)
+            t_update = time.perf_counter()
+            bonus_metrics = bonus.update(transitions)
+            synchronize(device)
+            t_end = time.perf_counter()
 
         global_step += config.num_envs * ppo.num_steps
         bar.update(config.num_envs * ppo.num_steps)
@@ -318,7 +380,8 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
             "bonus_reward_mean": round((config.coef * scaled).mean().item(), 6),
             **{f"bonus_{k}": round(v, 6) for k, v in bonus.stats().items()},
             **{f"bonus_{k}": round(v, 6) for k, v in bonus_metrics.items()},
-            "time_rollout_s": round(t_bonus - t_roll, 3), "time_bonus_compute_s": round(t_ppo - t_bonus, 3),
+            "time_rollout_s": round(t_bonus - t_roll, 3), "time_rollout_env_s": round(rollout.time_env, 3),
+            "time_rollout_policy_s": round(rollout.time_policy, 3), "time_bonus_compute_s": round(t_ppo - t_bonus, 3),
             "time_ppo_s": round(t_update - t_ppo, 3), "time_bonus_update_s": round(t_end - t_update, 3),
         }
         log.log(row)

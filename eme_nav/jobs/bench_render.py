@@ -1,7 +1,7 @@
-"""Benchmarks, measured side by side in one run so that ratios are meaningful on a noisy machine.
+"""``eme-nav bench render``: the ray-cast sensors' frames/s and memory, side by side in one run.
 
-Never timed in unit tests: ``eme-nav bench ...`` prints the figures that go into
-``docs/benchmarks.md``.
+Measured side by side so that ratios are meaningful on a noisy machine; never timed in unit
+tests: the figures go into ``docs/benchmarks.md``.
 """
 
 from __future__ import annotations
@@ -112,7 +112,7 @@ def bench_render(scene: str | Path, envs: int = 8, sizes: tuple[int, ...] = (128
 
 _MEMORY_PROBE = """
 import gc, json, sys, numpy as np
-from eme_nav.bench import rss_mb
+from eme_nav.jobs.bench_render import rss_mb
 from eme_nav.env.core import EnvConfig
 from eme_nav.env.vector import ExploreVectorEnv
 from eme_nav.sim.simulator import World
@@ -162,92 +162,3 @@ def _table(r: dict) -> str:
         )
     lines.append("(frames/s = agent views per second)")
     return "\n".join(lines)
-
-
-def ppo_update_flops(config, num_actions: int) -> float:
-    """Floating-point operations of one PPO update of ``config`` (every epoch's forward and
-    backward passes over the whole rollout), counted by torch on one minibatch and scaled."""
-    import torch
-    from torch.utils.flop_counter import FlopCounterMode
-
-    from eme_nav.training.train import build_policy
-
-    ppo = config.ppo
-    size = config.num_envs * ppo.num_steps // ppo.num_minibatches
-    policy = build_policy(config, num_actions)
-    x = torch.zeros(size, config.encoder_config().channels, config.resolution, config.resolution)
-    with FlopCounterMode(display=False) as counter:
-        logits, value, _ = policy(x, policy.initial_hidden(size), torch.zeros(size, dtype=torch.bool))
-        (logits.logsumexp(-1).mean() + value.mean()).backward()
-    return float(counter.get_total_flops()) * ppo.epochs * ppo.num_minibatches
-
-
-def bench_train(scenes: str = "train", envs: int = 8, resolution: int = 64, updates: int = 3, rounds: int = 2,
-                seed: int = 0, bonuses: tuple[str, ...] = ("none", "eme")) -> dict:
-    """Steps/s of the environment alone (random actions), PPO, and PPO + each bonus, side by side.
-
-    Each round runs every variant once; per-update times come from the runs' own metrics
-    (the first update of each run is a warm-up and not counted).
-    """
-    import csv
-    import tempfile
-
-    from eme_nav.training.train import TrainConfig, train
-
-    steps = {name: 0 for name in ("env_only", *bonuses)}
-    seconds = dict.fromkeys(steps, 0.0)
-    breakdown: dict[str, dict[str, float]] = {b: {} for b in bonuses}
-    config = TrainConfig(scenes=scenes, num_envs=envs, resolution=resolution, seed=seed)
-    per_update = envs * config.ppo.num_steps
-    vec = ExploreVectorEnv(envs, scenes, config.env_config())
-    vec.core.preload()  # as training does
-    vec.reset(seed=seed)
-    actions = np.random.default_rng(seed).integers(0, 3, (updates * per_update // envs, envs))
-    for _ in range(rounds):  # as many steps as a run's timed updates, episode resets included
-        t = time.perf_counter()
-        for a in actions:
-            vec.step(a)
-        seconds["env_only"] += time.perf_counter() - t
-        steps["env_only"] += updates * per_update
-        for bonus in bonuses:
-            with tempfile.TemporaryDirectory() as tmp:
-                cfg = replace(config, bonus=bonus, total_steps=(updates + 1) * per_update)
-                train(cfg, tmp, progress=False)
-                with (Path(tmp) / "metrics.csv").open() as f:
-                    rows = list(csv.DictReader(f))[1:]
-            for row in rows:
-                for key in ("time_rollout_s", "time_bonus_compute_s", "time_ppo_s", "time_bonus_update_s"):
-                    breakdown[bonus][key] = breakdown[bonus].get(key, 0.0) + float(row[key])
-                    seconds[bonus] += float(row[key])
-                steps[bonus] += per_update
-    sps = {name: steps[name] / seconds[name] for name in steps}
-    result = {
-        "scenes": scenes, "envs": envs, "resolution": resolution, "updates_per_round": updates, "rounds": rounds,
-        "sps": {k: round(v, 1) for k, v in sps.items()},
-        "seconds_per_update": {b: {k: round(v / (rounds * updates), 3) for k, v in d.items()} for b, d in breakdown.items()},
-    }
-    for bonus in bonuses:
-        if bonus != "none":
-            result[f"{bonus}_vs_env_only"] = round(sps[bonus] / sps["env_only"], 3)
-            result[f"{bonus}_cost_vs_ppo"] = round(sps["none"] / sps[bonus], 3)
-    result["ppo_vs_env_only"] = round(sps["none"] / sps["env_only"], 3)
-    # how far the learner is from leaving room for 0.5x env-only: its arithmetic and its rate
-    flops = ppo_update_flops(config, int(vec.single_action_space.n))
-    result["ppo_update_gflop"] = round(flops / 1e9, 2)
-    if "none" in bonuses:
-        result["ppo_update_gflop_per_s"] = round(flops / 1e9 / result["seconds_per_update"]["none"]["time_ppo_s"], 1)
-    result["env_only_seconds_per_update"] = round(per_update / sps["env_only"], 3)
-    lines = [f"{envs} envs, {resolution}x{resolution} RGB-D, scenes {scenes}, {rounds} rounds x {updates} updates",
-             "| variant | steps/s | rollout s | bonus compute s | PPO update s | bonus update s |", "|---|---|---|---|---|---|",
-             f"| env only (random actions) | {sps['env_only']:.0f} | | | | |"]
-    for bonus in bonuses:
-        b = result["seconds_per_update"][bonus]
-        label = "PPO" if bonus == "none" else f"PPO + {bonus}"
-        lines.append(f"| {label} | {sps[bonus]:.0f} | {b['time_rollout_s']} | {b['time_bonus_compute_s']} | "
-                     f"{b['time_ppo_s']} | {b['time_bonus_update_s']} |")
-    lines.append(f"PPO update: {result['ppo_update_gflop']} GFLOP per {per_update:,} steps"
-                 + (f" at {result['ppo_update_gflop_per_s']} GFLOP/s" if "ppo_update_gflop_per_s" in result else "")
-                 + f"; the environment alone takes {result['env_only_seconds_per_update']} s for those steps, "
-                 "so 0.5x env-only leaves that much again for the policy, the update and the bonus together")
-    result["table"] = "\n".join(lines)
-    return result

@@ -18,7 +18,7 @@ import json
 import math
 import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from multiprocessing import get_context
 from pathlib import Path
 
@@ -28,6 +28,7 @@ from tqdm import tqdm
 from eme_nav.agents import AGENTS
 from eme_nav.bonus.registry import BONUSES, default_coef
 from eme_nav.errors import ConfigError
+from eme_nav.rl.hardware import Hardware, available_cores
 from eme_nav.rl.ppo import PPOConfig
 from eme_nav.training.evaluate import PolicyAgent, evaluate
 from eme_nav.training.train import CHECKPOINT, TrainConfig, train, write_json_atomic
@@ -52,6 +53,9 @@ class ExploreBenchConfig:
         rollout_steps: PPO rollout length (128, Table 8; tiny benchmarks shorten it).
         train_noisy_tv: train with the Noisy-TV screen in every training scene (the trap met
             while learning); evaluation is run clean and with the screen either way.
+        reward: the training reward besides the bonus: ``none`` (reward-free, the benchmark's
+            setting) or ``coverage`` (new m² per step; with ``none`` as the method, plain PPO
+            on the task reward).
         sps_rounds / sps_updates: the side-by-side speed measurement of every bonus (0 rounds
             skips it).
         workers: parallel processes for the jobs.
@@ -70,6 +74,7 @@ class ExploreBenchConfig:
     entropy_coef: float | None = None
     rollout_steps: int = 128
     train_noisy_tv: bool = False
+    reward: str = "none"
     sps_rounds: int = 1
     sps_updates: int = 2
     workers: int = 1
@@ -81,6 +86,8 @@ class ExploreBenchConfig:
             raise ConfigError(f"unknown method(s) {', '.join(unknown)}: choose from {', '.join((*BONUSES, *AGENTS))}")
         if len(set(self.methods)) != len(self.methods) or not self.methods:
             raise ConfigError(f"--methods must name each method once, got {','.join(self.methods)}")
+        if self.reward not in ("none", "coverage"):
+            raise ConfigError(f"--reward {self.reward!r}: use none or coverage")
         if self.seeds < 1 or self.workers < 1 or self.episodes < 1 or self.sps_rounds < 0:
             raise ConfigError("--seeds, --workers and --episodes must be >= 1 (and --sps-rounds >= 0)")
 
@@ -95,27 +102,31 @@ class ExploreBenchConfig:
                         num_minibatches=min(base.num_minibatches, self.envs * self.rollout_steps // 2))
         return TrainConfig(scenes=self.train_scenes, bonus=method, total_steps=self.steps, num_envs=self.envs, seed=seed,
                            resolution=self.resolution, episode_steps=self.episode_steps, noisy_tv=self.train_noisy_tv,
-                           ppo=ppo)
+                           reward=self.reward, ppo=ppo)
 
 
-def run_benchmark(config: ExploreBenchConfig, out: str | Path, progress: bool = True) -> dict:
-    """Run (or finish) every job, then write ``summary.json``, ``summary.md`` and the plots."""
+def run_benchmark(config: ExploreBenchConfig, out: str | Path, progress: bool = True, hardware: Hardware = Hardware()) -> dict:
+    """Run (or finish) every job, then write ``summary.json``, ``summary.md`` and the plots.
+
+    ``hardware`` is how the jobs compute (each run records it); with several workers each gets
+    an equal share of the cores unless ``hardware.torch_threads`` says otherwise."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     _check_same_config(config, out / "benchmark.json")
     # seed-major: a partly finished benchmark already has whole seeds of every method
     jobs = [(m, s) for s in range(config.seeds) for m in config.methods if not _job_done(out, m, s)]
     if config.sps_rounds and not (out / "sps.json").exists():
-        _measure_sps(config, out)  # alone, before the parallel jobs, so the speeds are not disturbed
+        _measure_sps(config, out, hardware)  # alone, before the parallel jobs, so the speeds are not disturbed
     bar = tqdm(total=len(jobs), unit="job", desc="bench explore", disable=not progress)
     if config.workers == 1:
         for method, seed in jobs:
-            _run_job(config, out, method, seed)
+            _run_job(config, out, method, seed, hardware)
             bar.update()
     else:
+        share = hardware.torch_threads or max(1, available_cores() // config.workers)
+        worker_hardware = replace(hardware, torch_threads=share)
         with ProcessPoolExecutor(config.workers, mp_context=get_context("spawn")) as pool:
-            futures = {pool.submit(_run_job, config, out, m, s, max(1, (os.cpu_count() or 1) // config.workers)): (m, s)
-                       for m, s in jobs}
+            futures = {pool.submit(_run_job, config, out, m, s, worker_hardware): (m, s) for m, s in jobs}
             for future in as_completed(futures):
                 future.result()  # a failed job stops the benchmark with its error
                 bar.update()
@@ -150,12 +161,15 @@ def _job_done(out: Path, method: str, seed: int) -> bool:
     return (d / "eval_clean.json").exists() and (d / "eval_noisy.json").exists()
 
 
-def _run_job(config: ExploreBenchConfig, out: Path, method: str, seed: int, threads: int | None = None) -> None:
+def _run_job(config: ExploreBenchConfig, out: Path, method: str, seed: int, hardware: Hardware) -> None:
     """Train (resuming a half-done run) and evaluate one method and seed."""
-    if threads is not None:
-        import torch
+    from eme_nav.rl.hardware import torch_threads
 
-        torch.set_num_threads(threads)
+    with torch_threads(hardware.learner_threads):  # evaluation's policy passes too
+        _train_and_evaluate(config, out, method, seed, hardware)
+
+
+def _train_and_evaluate(config: ExploreBenchConfig, out: Path, method: str, seed: int, hardware: Hardware) -> None:
     d = _job_dir(out, method, seed)
     d.mkdir(parents=True, exist_ok=True)
     if method in AGENTS:
@@ -163,11 +177,11 @@ def _run_job(config: ExploreBenchConfig, out: Path, method: str, seed: int, thre
     else:
         cfg = config.train_config(method, seed)
         if not (d / "train.json").exists():
-            ckpt = train(cfg, d, resume=(d / CHECKPOINT).exists(), progress=False)
+            ckpt = train(cfg, d, resume=(d / CHECKPOINT).exists(), progress=False, hardware=hardware)
             rows = _rows(d / "metrics.csv")
             write_json_atomic({"global_step": int(rows[-1]["global_step"]), "sps": _run_sps(rows), "coef": cfg.coef,
-                               "checkpoint": ckpt.name}, d / "train.json")
-        agent, env_config = PolicyAgent(d / CHECKPOINT), cfg.env_config()
+                               "checkpoint": ckpt.name, "hardware": hardware.describe()}, d / "train.json")
+        agent, env_config = PolicyAgent(d / CHECKPOINT, hardware), cfg.env_config()
     for name, noisy in (("clean", False), ("noisy", True)):
         if not (d / f"eval_{name}.json").exists():
             result = evaluate(agent, config.test_scenes, config.episodes, seed, env_config, out=d / f"eval_{name}",
@@ -189,13 +203,13 @@ def _run_sps(rows: list[dict]) -> float:
     return round(steps / seconds, 1) if seconds > 0 else float("nan")
 
 
-def _measure_sps(config: ExploreBenchConfig, out: Path) -> None:
+def _measure_sps(config: ExploreBenchConfig, out: Path, hardware: Hardware) -> None:
     """Every learned method's training speed against plain PPO, side by side in one process."""
-    from eme_nav.bench import bench_train
+    from eme_nav.jobs.bench_train import bench_train
 
     bonuses = ("none", *[m for m in config.learned if m != "none"])
     result = bench_train(config.train_scenes, envs=config.envs, resolution=config.resolution, updates=config.sps_updates,
-                         rounds=config.sps_rounds, bonuses=bonuses)
+                         rounds=config.sps_rounds, bonuses=bonuses, hardware=hardware)
     write_json_atomic({k: v for k, v in result.items() if k != "table"}, out / "sps.json")
 
 
@@ -257,8 +271,9 @@ def _pm(d: dict, digits: int = 3) -> str:
 def summary_markdown(config: ExploreBenchConfig, summary: dict) -> str:
     c = config
     lines = [
-        f"Held-out coverage after {c.steps:,} reward-free training steps ({c.envs} envs, {c.resolution}x{c.resolution} RGB-D) "
-        f"on `{c.train_scenes}`{' with the Noisy-TV screen on' if c.train_noisy_tv else ''}; "
+        f"Held-out coverage after {c.steps:,} {'reward-free ' if c.reward == 'none' else ''}training steps ({c.envs} envs, {c.resolution}x{c.resolution} RGB-D) "
+        f"on `{c.train_scenes}`{' with the Noisy-TV screen on' if c.train_noisy_tv else ''}"
+        f"{' with the coverage reward' if c.reward == 'coverage' else ''}; "
         f"evaluated on `{c.test_scenes}`, {c.episodes} episodes of {c.episode_steps} steps per scene; "
         f"mean ± std over {c.seeds} seeds (seed s trains with seed s and evaluates with eval seed s). "
         "Noisy-TV in view: the share of evaluation steps with the screen in sight.",

@@ -16,6 +16,7 @@ import numpy as np
 
 from eme_nav.agents import RandomAgent
 from eme_nav.env.explore import ExploreEnv
+from eme_nav.rl.hardware import Hardware
 from eme_nav.scene.catalog import list_scenes
 from eme_nav.training.evaluate import PolicyAgent, evaluate
 from eme_nav.training.train import TrainConfig, train, write_json_atomic
@@ -24,7 +25,7 @@ from eme_nav.viz.topdown import colorize_depth, colorize_ids, write_png
 
 
 def run_demo(out: Path, train_steps: int = 16_384, episodes: int = 2, seed: int = 0, scene: str | None = None,
-             resume: bool = False) -> dict:
+             resume: bool = False, hardware: Hardware = Hardware()) -> dict:
     test_scene = list_scenes(scene if scene is not None else "test")[0]
     out.mkdir(parents=True, exist_ok=True)
 
@@ -37,10 +38,10 @@ def run_demo(out: Path, train_steps: int = 16_384, episodes: int = 2, seed: int 
 
     print(f"2/3 training EME reward-free on the shipped train split for {train_steps} steps")
     config = TrainConfig(scenes="train", bonus="eme", total_steps=train_steps, seed=seed)
-    ckpt = train(config, out / "run", resume=resume and (out / "run" / "ckpt.pt").exists())
+    ckpt = train(config, out / "run", resume=resume and (out / "run" / "ckpt.pt").exists(), hardware=hardware)
 
     print(f"3/3 evaluating on {test_scene.parent.name} (never seen in training), {episodes} episodes each")
-    trained = evaluate(PolicyAgent(ckpt), test_scene, episodes, seed + 1, config.env_config(), out=out / "eval_eme")
+    trained = evaluate(PolicyAgent(ckpt, hardware), test_scene, episodes, seed + 1, config.env_config(), out=out / "eval_eme")
     rand = evaluate(RandomAgent(), test_scene, episodes, seed + 1, config.env_config(), out=out / "eval_random")
     curves = {f"EME ({train_steps} steps)": np.array([e["curve"] for e in trained["episodes"]]),
               "random": np.array([e["curve"] for e in rand["episodes"]])}

@@ -1,0 +1,153 @@
+"""Where and how the learner computes: the device, the precision of its convolutions, torch's threads.
+
+Rendering always stays on the CPU (Embree); the policy and every bonus network go to the
+device. The thread policy exists because torch's OpenMP threads and Embree's thread pool
+compete for the same cores: while the environments step, torch runs the policy on a handful
+of observations with ``rollout_threads`` (1: the cast keeps the cores), and the learner's
+phases (bonus compute, PPO update, bonus update), where nothing else runs, use
+``torch_threads`` (default: every core the process may run on). Measured: docs/benchmarks.md.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass
+from typing import Iterator
+
+import torch
+from torch import nn
+
+from eme_nav.errors import ConfigError
+from eme_nav.rl.encoder import Convolutions
+
+PRECISIONS = ("fp32", "bf16")
+_DEVICE = re.compile(r"auto|cpu|cuda(:\d+)?")
+
+
+def available_cores() -> int:
+    """Cores this process may run on (its CPU affinity, which containers and ``taskset`` narrow)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+@dataclass(frozen=True)
+class Hardware:
+    """How a run uses the machine; none of it changes what is learned beyond rounding.
+
+    Attributes:
+        device: ``auto`` (CUDA when torch sees a GPU, else the CPU), ``cpu``, ``cuda``, ``cuda:N``.
+        precision: ``fp32``, or ``bf16``: convolutions under autocast in bfloat16; linear heads,
+            losses and optimizer state stay float32. fp32 is the default: on CPUs without native
+            bfloat16 (no AMX-BF16 / AVX512-BF16) bf16 is emulated and slower (measured in
+            docs/benchmarks.md), and fp32 runs reproduce across devices.
+        torch_threads: torch's intra-op threads in the learner's phases; ``None``: every core
+            the process may run on.
+        rollout_threads: torch's threads while the environments step (the policy on ``N``
+            observations at a time); 1 leaves the cores to the ray caster.
+    """
+
+    device: str = "auto"
+    precision: str = "fp32"
+    torch_threads: int | None = None
+    rollout_threads: int = 1
+
+    def __post_init__(self) -> None:
+        if not _DEVICE.fullmatch(self.device):
+            raise ConfigError(f"--device {self.device!r}: use auto, cpu, cuda or cuda:N")
+        if self.precision not in PRECISIONS:
+            raise ConfigError(f"--precision {self.precision!r}: use one of {', '.join(PRECISIONS)}")
+        if self.torch_threads is not None and self.torch_threads < 1:
+            raise ConfigError(f"--torch-threads must be >= 1, got {self.torch_threads}")
+        if self.rollout_threads < 1:
+            raise ConfigError(f"--rollout-threads must be >= 1, got {self.rollout_threads}")
+
+    def torch_device(self) -> torch.device:
+        """The device asked for; a clear error where it is not there."""
+        return resolve_device(self.device)
+
+    @property
+    def learner_threads(self) -> int:
+        return self.torch_threads or available_cores()
+
+    @property
+    def autocast_dtype(self) -> torch.dtype | None:
+        return torch.bfloat16 if self.precision == "bf16" else None
+
+    def describe(self) -> dict:
+        """What the run actually used, for logs and benchmark JSON."""
+        device = self.torch_device()
+        return {**asdict(self), "device": str(device), "device_name": device_name(device),
+                "torch_threads": self.learner_threads, "native_bf16": native_bf16(device)}
+
+
+def resolve_device(name: str) -> torch.device:
+    """``auto`` -> ``cuda`` when available, else ``cpu``; CUDA asked for where there is none is an error."""
+    if not _DEVICE.fullmatch(name):
+        raise ConfigError(f"--device {name!r}: use auto, cpu, cuda or cuda:N")
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    device = torch.device(name)
+    if device.type == "cuda":
+        if not torch.cuda.is_available():
+            build = f"built with CUDA {torch.version.cuda}" if torch.version.cuda else "a CPU-only build"
+            raise ConfigError(f"--device {name}: torch sees no CUDA device (torch {torch.__version__}, {build}); "
+                              "use --device cpu, or --device auto to fall back to the CPU")
+        count = torch.cuda.device_count()
+        if device.index is not None and device.index >= count:
+            raise ConfigError(f"--device {name}: there {'is' if count == 1 else 'are'} only {count} CUDA "
+                              f"device{'s' if count != 1 else ''} (cuda:0{f'..cuda:{count - 1}' if count > 1 else ''})")
+    return device
+
+
+def device_name(device: torch.device) -> str:
+    if device.type == "cuda":
+        return torch.cuda.get_device_name(device)
+    try:
+        return str(torch._C._cpu._get_cpu_capability().get("cpu_name", "cpu"))
+    except (AttributeError, RuntimeError):
+        return "cpu"
+
+
+def native_bf16(device: torch.device) -> bool:
+    """Whether ``device`` computes bfloat16 in hardware (CUDA sm80+; CPUs with AMX-BF16 or AVX512-BF16)."""
+    if device.type == "cuda":
+        return bool(torch.cuda.is_bf16_supported())
+    try:
+        caps = torch._C._cpu._get_cpu_capability()
+        return bool(caps.get("amx_bf16") or caps.get("avx512_bf16"))
+    except (AttributeError, RuntimeError):
+        try:
+            flags = open("/proc/cpuinfo").read()
+        except OSError:
+            return False
+        return " amx_bf16" in flags or " avx512_bf16" in flags
+
+
+@contextmanager
+def torch_threads(n: int) -> Iterator[None]:
+    """torch's intra-op threads set to ``n`` for the block (a process-wide setting, restored after)."""
+    before = torch.get_num_threads()
+    if n != before:
+        torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        if n != before:
+            torch.set_num_threads(before)
+
+
+def place(module: nn.Module, device: torch.device, precision: str = "fp32") -> nn.Module:
+    """Put a network on ``device``, its 4-D weights channels-last, its convolutions at ``precision``.
+
+    The one place the policy and every bonus get their device, memory format and precision.
+    """
+    module.to(device, memory_format=torch.channels_last)
+    dtype = torch.bfloat16 if precision == "bf16" else None
+    for m in module.modules():
+        if isinstance(m, Convolutions):
+            m.autocast_dtype = dtype
+    return module
