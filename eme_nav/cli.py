@@ -47,8 +47,9 @@ def _add_hardware_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", default="auto", help="auto (CUDA when there is a GPU, else the CPU), cpu, cuda or cuda:N")
     p.add_argument("--precision", default="fp32", choices=["fp32", "bf16"],
                    help="bf16: convolutions under bfloat16 autocast (fast on GPUs and CPUs with AMX/AVX512-BF16)")
-    p.add_argument("--torch-threads", type=int, default=None,
-                   help="torch's threads in the learner's phases (default: every core; docs/benchmarks.md)")
+    p.add_argument("--torch-threads", default="auto",
+                   help="torch's threads in the learner's phases: a number, or auto (default): the cores other "
+                        "processes leave free, measured every rollout (docs/benchmarks.md)")
     p.add_argument("--rollout-threads", type=int, default=1,
                    help="torch's threads while the environments step (default 1: the ray caster keeps the cores)")
 
@@ -56,7 +57,7 @@ def _add_hardware_args(p: argparse.ArgumentParser) -> None:
 def _hardware(args):
     from eme_nav.rl.hardware import Hardware
 
-    return Hardware(device=args.device, precision=args.precision, torch_threads=args.torch_threads,
+    return Hardware(device=args.device, precision=args.precision, torch_threads=_threads(args.torch_threads),
                     rollout_threads=args.rollout_threads)
 
 
@@ -299,14 +300,25 @@ def cmd_bench_train(args) -> int:
     return 0
 
 
-def _thread_policy(text: str) -> tuple[int, int]:
+def _thread_policy(text: str) -> tuple[int, int | None]:
     try:
-        rollout, learner = (int(v) for v in text.split("/"))
+        rollout, learner = text.split("/")
+        counts = int(rollout), None if learner == "auto" else int(learner)
     except ValueError:
-        raise ConfigError(f"--thread-policies takes ROLLOUT/LEARNER thread counts such as 1/2, got {text!r}") from None
-    if min(rollout, learner) < 1:
+        raise ConfigError(f"--thread-policies takes ROLLOUT/LEARNER thread counts such as 1/2 or 1/auto, got {text!r}") from None
+    if counts[0] < 1 or (counts[1] is not None and counts[1] < 1):
         raise ConfigError(f"--thread-policies {text}: thread counts must be >= 1")
-    return rollout, learner
+    return counts
+
+
+def _threads(text: str) -> int | None:
+    """``--torch-threads``: ``auto`` or a count."""
+    if text == "auto":
+        return None
+    try:
+        return int(text)
+    except ValueError:
+        raise ConfigError(f"--torch-threads must be auto or a number of threads, got {text!r}") from None
 
 
 def cmd_bench_explore(args) -> int:
@@ -484,7 +496,7 @@ def build_parser() -> argparse.ArgumentParser:
     bt.add_argument("--bonuses", nargs="+", default=["none", "eme"])
     bt.add_argument("--precisions", nargs="+", choices=["fp32", "bf16"], help="measure each bonus at each precision")
     bt.add_argument("--thread-policies", nargs="+", metavar="R/L",
-                    help="measure each bonus under each ROLLOUT/LEARNER torch thread count, e.g. 1/2 2/2 1/1")
+                    help="measure each bonus under each ROLLOUT/LEARNER torch thread count, e.g. 1/auto 1/2 2/2 1/1")
     bt.add_argument("--background-load", type=int, default=0, metavar="K",
                     help="K busy processes beside the measurement (the machine under load)")
     bt.add_argument("--seed", type=int, default=0)

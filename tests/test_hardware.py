@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,7 +19,7 @@ from eme_nav.env.vector import ExploreVectorEnv
 from eme_nav.errors import ConfigError
 from eme_nav.render.camera import CameraConfig
 from eme_nav.rl.encoder import EncoderConfig, decode_observations, pack_observations
-from eme_nav.rl.hardware import Hardware, native_bf16, place, resolve_device, torch_threads
+from eme_nav.rl.hardware import CoreMeter, Hardware, available_cores, native_bf16, place, resolve_device, torch_threads
 from eme_nav.rl.policy import ActorCritic
 from eme_nav.rl.ppo import PPOConfig
 from eme_nav.rl.storage import RolloutStorage, Transitions
@@ -96,7 +97,7 @@ def test_observations_cross_packed_as_uint8_and_decode_to_the_network_input():
     assert packed.dtype == torch.uint8 and packed.shape == (3, 8, 8, enc.packed_channels)
     x = decode_observations(packed, enc)
     assert x.shape == (3, enc.channels, 8, 8) and x.is_contiguous(memory_format=torch.channels_last)
-    assert torch.equal(x[:, :3], torch.from_numpy(obs["rgb"]).permute(0, 3, 1, 2).float() / 255)
+    assert torch.allclose(x[:, :3], torch.from_numpy(obs["rgb"]).permute(0, 3, 1, 2).float() / 255, rtol=0, atol=1e-7)
     depth = np.clip(obs["depth"][..., 0] / enc.max_depth, 0, 1)
     assert np.abs(x[:, 3].numpy() - depth).max() <= 0.5 / 65535 + 1e-7  # 16 bits: 0.08 mm at 10 m
     cat = torch.from_numpy(obs["category"][..., 0]).long()
@@ -225,3 +226,27 @@ def test_cuda_and_cpu_agree_in_fp32_on_the_policy_and_every_bonus(rollout):
 @CUDA
 def test_bf16_on_cuda_needs_native_support():
     assert native_bf16(torch.device("cuda")) == torch.cuda.is_bf16_supported()
+
+
+@pytest.mark.skipif(not Path("/proc/stat").exists(), reason="the core meter reads Linux's /proc/stat")
+def test_the_automatic_thread_count_leaves_the_cores_other_processes_keep_busy():
+    import subprocess
+    import sys
+    import time
+
+    meter = CoreMeter()
+    time.sleep(0.3)
+    assert meter.busy_elsewhere() < 0.5  # nothing else runs (pytest itself is this process)
+    spinner = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        time.sleep(0.3)
+        meter.busy_elsewhere()
+        time.sleep(1.0)
+        busy = meter.busy_elsewhere()
+    finally:
+        spinner.kill()
+    assert 0.6 < busy < 1.5
+    auto = Hardware(torch_threads=None)
+    assert auto.learner_threads(busy) == max(1, available_cores() - 1)
+    assert auto.learner_threads(0.1) == available_cores()
+    assert Hardware(torch_threads=3).learner_threads(busy) == 3

@@ -25,6 +25,7 @@ from torch.nn import functional as F
 from eme_nav.bonus.base import LearnedBonus
 from eme_nav.errors import ConfigError
 from eme_nav.rl.encoder import SimpleCNN
+from eme_nav.rl.hardware import adam
 from eme_nav.rl.storage import Transitions
 
 MIN_SIGMA, MAX_SIGMA = 1e-4, 10.0  # LIBERTY's official probabilistic transition model
@@ -139,7 +140,7 @@ class DynamicsBonus(LearnedBonus):
         with self.seeded():
             self.model = DynamicsModel(in_channels, height, width, num_actions, dynamics)
             self._build_extra()
-        self.optimizer = torch.optim.Adam(self.parameters(), lr=dynamics.lr)
+        self.optimizer = adam(self.parameters(), lr=dynamics.lr)
 
     def _build_extra(self) -> None:
         """Networks beyond the dynamics model (none by default)."""

@@ -38,6 +38,7 @@ from eme_nav.bonus.base import LearnedBonus
 from eme_nav.bonus.counts import CountConfig, EpisodicCounter
 from eme_nav.errors import ConfigError
 from eme_nav.rl.encoder import Convolutions, SimpleCNN, conv_output_size
+from eme_nav.rl.hardware import adam
 from eme_nav.rl.storage import Transitions
 
 SCALES = ("zeta", "static", "episodic")
@@ -167,7 +168,7 @@ class EME(LearnedBonus):
                                         nn.Linear(config.hidden, config.embedding))
             self.target = copy.deepcopy(self.metric).requires_grad_(False)
             self.rewards = RewardEnsemble(in_channels, height, width, num_actions, config.ensemble)
-        self.optimizer = torch.optim.Adam([*self.metric.parameters(), *self.rewards.parameters()], lr=config.lr)
+        self.optimizer = adam([*self.metric.parameters(), *self.rewards.parameters()], lr=config.lr)
         self.counter = EpisodicCounter(num_envs, config.counts)
 
     # ----------------------------------------------------------------------------- the bonus

@@ -40,6 +40,7 @@ from torch import nn
 from eme_nav.bonus.base import LearnedBonus
 from eme_nav.errors import ConfigError
 from eme_nav.rl.encoder import Convolutions, conv_output_size
+from eme_nav.rl.hardware import adam
 from eme_nav.rl.normalize import merge_moments
 from eme_nav.rl.storage import Transitions
 
@@ -178,7 +179,7 @@ class RND(LearnedBonus):
             self.target = rnd_target(in_channels, height, width, config.embedding)
             self.predictor = rnd_predictor(in_channels, height, width, config.embedding, config.hidden)
         self.normalizer = ObservationNormalizer((in_channels, height, width), config.obs_clip)
-        self.optimizer = torch.optim.Adam(self.predictor.parameters(), lr=config.lr)
+        self.optimizer = adam(self.predictor.parameters(), lr=config.lr)
 
     # ----------------------------------------------------------------------------- the bonus
 

@@ -163,13 +163,6 @@ def _job_done(out: Path, method: str, seed: int) -> bool:
 
 def _run_job(config: ExploreBenchConfig, out: Path, method: str, seed: int, hardware: Hardware) -> None:
     """Train (resuming a half-done run) and evaluate one method and seed."""
-    from eme_nav.rl.hardware import torch_threads
-
-    with torch_threads(hardware.learner_threads):  # evaluation's policy passes too
-        _train_and_evaluate(config, out, method, seed, hardware)
-
-
-def _train_and_evaluate(config: ExploreBenchConfig, out: Path, method: str, seed: int, hardware: Hardware) -> None:
     d = _job_dir(out, method, seed)
     d.mkdir(parents=True, exist_ok=True)
     if method in AGENTS:

@@ -41,7 +41,7 @@ class Variant:
         if not several_settings:
             return self.bonus
         h = self.hardware
-        return f"{self.bonus}@{h.precision},r{h.rollout_threads}/u{h.learner_threads}"
+        return f"{self.bonus}@{h.precision},r{h.rollout_threads}/u{h.torch_threads or 'auto'}"
 
 
 def ppo_update_flops(config: TrainConfig, num_actions: int) -> float:
@@ -71,12 +71,14 @@ def bench_train(scenes: str = "train", envs: int = 8, resolution: int = 64, upda
     """Steps/s and seconds per phase of every variant, with the environment alone as the yardstick.
 
     Variants are every bonus under every precision in ``precisions`` and every ``(rollout
-    threads, learner threads)`` pair in ``thread_policies`` (both default to ``hardware``'s).
+    threads, learner threads)`` pair in ``thread_policies`` (both default to ``hardware``'s;
+    learner threads ``None``: the automatic choice). A variant's learner threads are reported
+    as the mean count its updates used.
     """
     config = TrainConfig(scenes=scenes, num_envs=envs, resolution=resolution, seed=seed)
     settings = [replace(hardware, precision=p, rollout_threads=r, torch_threads=u)
                 for p in (precisions or (hardware.precision,))
-                for r, u in (thread_policies or ((hardware.rollout_threads, hardware.learner_threads),))]
+                for r, u in (thread_policies or ((hardware.rollout_threads, hardware.torch_threads),))]
     variants = [Variant(b, h) for h in settings for b in bonuses]
     names = [v.name(len(settings) > 1) for v in variants]
     per_update = envs * config.ppo.num_steps
@@ -86,6 +88,7 @@ def bench_train(scenes: str = "train", envs: int = 8, resolution: int = 64, upda
     actions = np.random.default_rng(seed).integers(0, 3, (updates * per_update // envs, envs))
     env_seconds = 0.0
     phase_seconds = {name: dict.fromkeys(PHASES.values(), 0.0) for name in names}
+    threads_used = {name: [] for name in names}
     spinners = [multiprocessing.get_context("spawn").Process(target=_spin, daemon=True) for _ in range(background_load)]
     for p in spinners:
         p.start()
@@ -104,6 +107,7 @@ def bench_train(scenes: str = "train", envs: int = 8, resolution: int = 64, upda
                 for row in rows:
                     for column, phase in PHASES.items():
                         phase_seconds[name][phase] += float(row[column])
+                    threads_used[name].append(int(row["torch_threads"]))
     finally:
         for p in spinners:
             p.terminate()
@@ -117,6 +121,7 @@ def bench_train(scenes: str = "train", envs: int = 8, resolution: int = 64, upda
         learner = sum(seconds[k] for k in LEARNER_PHASES)
         rows_out.append({
             "name": name, "bonus": variant.bonus, "hardware": variant.hardware.describe(),
+            "learner_threads_used": round(float(np.mean(threads_used[name])), 2),
             "sps": round(per_update / total, 1), "x_env_only": round(env_per_update / total, 3),
             "seconds_per_update": {k: round(v, 4) for k, v in seconds.items()},
             "seconds_per_update_total": round(total, 4),
@@ -144,7 +149,7 @@ def _table(r: dict) -> str:
         f"{r['envs']} envs, {r['resolution']}x{r['resolution']} RGB-D, scenes {r['scenes']}, {r['rounds']} rounds x "
         f"{r['updates_per_round']} updates; device {first['device']} ({first['device_name']}), {r['cores']} cores, "
         f"torch {r['torch']}" + (f"; {r['background_load']} busy processes beside it" if r["background_load"] else ""),
-        "| variant | precision | threads (rollout/learner) | steps/s | x env-only | cost vs PPO | rollout env s "
+        "| variant | precision | threads: rollout/learner (used) | steps/s | x env-only | cost vs PPO | rollout env s "
         "| rollout policy s | bonus compute s | PPO update s | bonus update s | PPO GFLOP/s | learner share |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         f"| env only (random actions) | | | {r['env_only']['sps']:.0f} | 1.00 | | {r['env_only']['seconds_per_update']:.3f} "
@@ -155,7 +160,8 @@ def _table(r: dict) -> str:
         label = "PPO" if v["bonus"] == "none" else f"PPO + {v['bonus']}"
         cost = f"{v['cost_vs_ppo']:.2f}x" if v["cost_vs_ppo"] else "—"
         lines.append(
-            f"| {label} | {h['precision']} | {h['rollout_threads']}/{h['torch_threads']} | {v['sps']:.0f} | "
+            f"| {label} | {h['precision']} | {h['rollout_threads']}/{h['torch_threads']} ({v['learner_threads_used']:g}) "
+            f"| {v['sps']:.0f} | "
             f"{v['x_env_only']:.2f} | {cost} | {s['rollout_env']:.3f} | {s['rollout_policy']:.3f} | "
             f"{s['bonus_compute']:.3f} | {s['ppo_update']:.3f} | {s['bonus_update']:.3f} | "
             f"{v['ppo_update_gflop_per_s']:.1f} | {v['learner_share']:.0%} |")

@@ -11,6 +11,7 @@ convolve fastest, and the one the packed image already has).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -68,36 +69,47 @@ def pack_observations(obs: dict[str, np.ndarray], config: EncoderConfig, out: to
     """
     parts = []
     if config.rgb:
-        parts.append(np.asarray(obs["rgb"], np.uint8))
+        parts.append(torch.from_numpy(np.asarray(obs["rgb"], np.uint8)))
     if config.depth:
         depth = np.asarray(obs["depth"], np.float32)[..., 0]
-        q = np.rint(np.clip(depth * (1.0 / config.max_depth), 0.0, 1.0) * DEPTH_LEVELS).astype("<u2")
-        parts.append(q[..., None].view(np.uint8))  # (N, H, W, 2): low byte, high byte
+        q = (np.clip(depth * (DEPTH_LEVELS / config.max_depth), 0.0, DEPTH_LEVELS) + 0.5).astype("<u2")
+        parts.append(torch.from_numpy(q[..., None].view(np.uint8)))  # (N, H, W, 2): low byte, high byte
     if config.semantic:
         cat = np.asarray(obs["category"])[..., :1]
-        parts.append(np.where(cat >= 0, cat % config.semantic_channels, NO_CATEGORY).astype(np.uint8))
-    packed = torch.from_numpy(np.concatenate(parts, axis=-1))
-    if out is None:
-        return packed
-    return out.copy_(packed)
+        parts.append(torch.from_numpy(np.where(cat >= 0, cat % config.semantic_channels, NO_CATEGORY).astype(np.uint8)))
+    # torch's cat interleaves the few channels several times faster than numpy's concatenate
+    return torch.cat(parts, dim=-1) if out is None else torch.cat(parts, dim=-1, out=out)
+
+
+@functools.lru_cache(maxsize=16)
+def _decoding(config: EncoderConfig, device: torch.device) -> torch.Tensor:
+    """The linear part of decoding as a matrix: packed RGB and depth bytes -> RGB/255, depth fraction."""
+    rows = 3 * config.rgb + 2 * config.depth
+    m = torch.zeros(rows, 3 * config.rgb + config.depth, device=device)
+    if config.rgb:
+        m[[0, 1, 2], [0, 1, 2]] = 1.0 / 255.0
+    if config.depth:
+        k = 3 * config.rgb
+        m[k, k], m[k + 1, k] = 1.0 / DEPTH_LEVELS, 256.0 / DEPTH_LEVELS
+    return m
 
 
 def decode_observations(packed: torch.Tensor, config: EncoderConfig) -> torch.Tensor:
-    """Packed ``(..., H, W, P)`` uint8 -> float ``(B, C, H, W)`` in [0, 1], channels-last, on ``packed``'s device."""
+    """Packed ``(..., H, W, P)`` uint8 -> float ``(B, C, H, W)`` in [0, 1], channels-last, on ``packed``'s device.
+
+    RGB and depth are one matrix product over the bytes of each pixel (one pass, written in
+    channels-last order); the category becomes one-hot planes after them."""
     p = packed.reshape(-1, *packed.shape[-3:])
+    k = 3 * config.rgb + 2 * config.depth
     planes = []
-    k = 0
-    if config.rgb:
-        planes.append(p[..., 0:3].float().div_(255.0))
-        k = 3
-    if config.depth:
-        planes.append((p[..., k + 1 : k + 2].float().mul_(256.0).add_(p[..., k : k + 1])).div_(DEPTH_LEVELS))
-        k += 2
+    if k:
+        planes.append(p[..., :k].float() @ _decoding(config, p.device))
     if config.semantic:
         cat = p[..., k].long()
         onehot = F.one_hot(cat.clamp_max(config.semantic_channels - 1), config.semantic_channels).float()
         planes.append(onehot.mul_((cat != NO_CATEGORY).unsqueeze(-1)))
-    return torch.cat(planes, dim=-1).permute(0, 3, 1, 2)
+    x = planes[0] if len(planes) == 1 else torch.cat(planes, dim=-1)
+    return x.permute(0, 3, 1, 2)
 
 
 def obs_to_tensor(obs: dict[str, np.ndarray], config: EncoderConfig) -> torch.Tensor:

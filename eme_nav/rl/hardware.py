@@ -1,17 +1,25 @@
 """Where and how the learner computes: the device, the precision of its convolutions, torch's threads.
 
 Rendering always stays on the CPU (Embree); the policy and every bonus network go to the
-device. The thread policy exists because torch's OpenMP threads and Embree's thread pool
-compete for the same cores: while the environments step, torch runs the policy on a handful
-of observations with ``rollout_threads`` (1: the cast keeps the cores), and the learner's
-phases (bonus compute, PPO update, bonus update), where nothing else runs, use
-``torch_threads`` (default: every core the process may run on). Measured: docs/benchmarks.md.
+device. The thread policy exists because torch's OpenMP threads compete for the cores with
+Embree's thread pool and with whatever else runs on the machine, and an OpenMP team with a
+thread waiting for a busy core stalls at every barrier (measured on 2 cores with one busy
+process beside training: a PPO update 4x slower on 2 threads than on 1). So:
+
+* while the environments step, torch runs the policy on a handful of observations with
+  ``rollout_threads`` (default 1: the ray cast keeps the cores);
+* the learner's phases (bonus compute, PPO update, bonus update) use ``torch_threads``, by
+  default the cores the process may run on minus those other processes kept busy during the
+  rollout just collected (:class:`CoreMeter`; at least 1).
+
+Measured: docs/benchmarks.md.
 """
 
 from __future__ import annotations
 
 import os
 import re
+import time
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from typing import Iterator
@@ -44,8 +52,9 @@ class Hardware:
             losses and optimizer state stay float32. fp32 is the default: on CPUs without native
             bfloat16 (no AMX-BF16 / AVX512-BF16) bf16 is emulated and slower (measured in
             docs/benchmarks.md), and fp32 runs reproduce across devices.
-        torch_threads: torch's intra-op threads in the learner's phases; ``None``: every core
-            the process may run on.
+        torch_threads: torch's intra-op threads in the learner's phases; ``None`` (auto): the
+            cores the process may run on less those other processes are keeping busy, measured
+            over each rollout. A fixed number makes reruns bit-identical whatever the load.
         rollout_threads: torch's threads while the environments step (the policy on ``N``
             observations at a time); 1 leaves the cores to the ray caster.
     """
@@ -69,9 +78,11 @@ class Hardware:
         """The device asked for; a clear error where it is not there."""
         return resolve_device(self.device)
 
-    @property
-    def learner_threads(self) -> int:
-        return self.torch_threads or available_cores()
+    def learner_threads(self, busy_elsewhere: float = 0.0) -> int:
+        """Threads for the learner's phases while other processes keep ``busy_elsewhere`` cores busy."""
+        if self.torch_threads is not None:
+            return self.torch_threads
+        return max(1, available_cores() - round(busy_elsewhere))
 
     @property
     def autocast_dtype(self) -> torch.dtype | None:
@@ -81,7 +92,8 @@ class Hardware:
         """What the run actually used, for logs and benchmark JSON."""
         device = self.torch_device()
         return {**asdict(self), "device": str(device), "device_name": device_name(device),
-                "torch_threads": self.learner_threads, "native_bf16": native_bf16(device)}
+                "torch_threads": "auto" if self.torch_threads is None else self.torch_threads,
+                "cores": available_cores(), "native_bf16": native_bf16(device)}
 
 
 def resolve_device(name: str) -> torch.device:
@@ -127,6 +139,37 @@ def native_bf16(device: torch.device) -> bool:
         return " amx_bf16" in flags or " avx512_bf16" in flags
 
 
+class CoreMeter:
+    """How many cores other processes kept busy since the last reading.
+
+    The machine's busy time (``/proc/stat``: user, nice, system, irq, softirq; not the
+    hypervisor's steal) less this process's own CPU time, over the wall time between two
+    readings. Where ``/proc/stat`` does not exist it reads 0 (the learner then takes every core).
+    """
+
+    def __init__(self) -> None:
+        self._last = self._now()
+
+    @staticmethod
+    def _now() -> tuple[float, float, float] | None:
+        try:
+            with open("/proc/stat") as f:
+                ticks = [int(v) for v in f.readline().split()[1:8]]
+        except (OSError, ValueError):
+            return None
+        busy = (ticks[0] + ticks[1] + ticks[2] + ticks[5] + ticks[6]) / os.sysconf("SC_CLK_TCK")
+        own = os.times()
+        return busy, own.user + own.system, time.monotonic()
+
+    def busy_elsewhere(self) -> float:
+        """Cores kept busy by other processes since the last call (or since construction)."""
+        now, last = self._now(), self._last
+        self._last = now
+        if now is None or last is None or now[2] - last[2] < 0.05:
+            return 0.0
+        return max(0.0, ((now[0] - last[0]) - (now[1] - last[1])) / (now[2] - last[2]))
+
+
 @contextmanager
 def torch_threads(n: int) -> Iterator[None]:
     """torch's intra-op threads set to ``n`` for the block (a process-wide setting, restored after)."""
@@ -138,6 +181,12 @@ def torch_threads(n: int) -> Iterator[None]:
     finally:
         if n != before:
             torch.set_num_threads(before)
+
+
+def adam(params, lr: float, eps: float = 1e-8) -> torch.optim.Adam:
+    """Adam with its fused kernel: one pass over every parameter instead of several per tensor
+    (a PPO step on the 2-core machine: 1.2 ms instead of 3.5 ms; docs/benchmarks.md)."""
+    return torch.optim.Adam(params, lr=lr, eps=eps, fused=True)
 
 
 def place(module: nn.Module, device: torch.device, precision: str = "fp32") -> nn.Module:

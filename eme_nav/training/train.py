@@ -30,7 +30,7 @@ from eme_nav.env.vector import ExploreVectorEnv
 from eme_nav.errors import ConfigError
 from eme_nav.render.camera import CameraConfig
 from eme_nav.rl.encoder import EncoderConfig, decode_observations, pack_observations
-from eme_nav.rl.hardware import Hardware, place, torch_threads
+from eme_nav.rl.hardware import CoreMeter, Hardware, adam, place, torch_threads
 from eme_nav.rl.normalize import RewardNormalizer
 from eme_nav.rl.policy import ActorCritic
 from eme_nav.rl.ppo import PPOBatch, PPOConfig, compute_gae, ppo_update
@@ -321,7 +321,7 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
         envs.core.preload()
     num_actions = int(envs.single_action_space.n)
     policy = place(build_policy(config, num_actions), device, hardware.precision)
-    optimizer = torch.optim.Adam(policy.parameters(), lr=ppo.lr, eps=ppo.eps)
+    optimizer = adam(policy.parameters(), lr=ppo.lr, eps=ppo.eps)
     enc = config.encoder_config()
     res = config.resolution
     bonus = place(make_bonus(config.bonus, config.bonus_spec(num_actions)), device, hardware.precision)
@@ -343,12 +343,15 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
     bar = tqdm(total=config.num_updates * config.num_envs * ppo.num_steps, initial=global_step, unit="step",
                desc=f"train {config.bonus}", disable=not progress)
     t0, steps0 = time.perf_counter(), global_step
+    meter = CoreMeter()
     for update in range(start_update, config.num_updates):
         t_roll = time.perf_counter()
         rollout.time_env = rollout.time_policy = 0.0
+        meter.busy_elsewhere()  # from here: what else ran during the rollout
         with torch_threads(hardware.rollout_threads):
             finished, info, last_value = rollout.collect(policy, storage, generator)
-        with torch_threads(hardware.learner_threads):
+        threads = hardware.learner_threads(meter.busy_elsewhere())
+        with torch_threads(threads):
             t_bonus = time.perf_counter()
             transitions = storage.transitions()
             raw_bonus = bonus.compute(transitions)
@@ -383,6 +386,7 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
             "time_rollout_s": round(t_bonus - t_roll, 3), "time_rollout_env_s": round(rollout.time_env, 3),
             "time_rollout_policy_s": round(rollout.time_policy, 3), "time_bonus_compute_s": round(t_ppo - t_bonus, 3),
             "time_ppo_s": round(t_update - t_ppo, 3), "time_bonus_update_s": round(t_end - t_update, 3),
+            "torch_threads": threads,
         }
         log.log(row)
         bar.set_postfix(sps=f"{sps:.0f}", cov=f"{row['coverage_now']:.2f}")
