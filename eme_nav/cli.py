@@ -300,6 +300,14 @@ def cmd_bench_train(args) -> int:
     return 0
 
 
+def cmd_bench_learner(args) -> int:
+    from eme_nav.jobs.bench_learner import bench_learner
+
+    result = bench_learner(resolution=args.resolution, envs=args.envs, seconds=args.seconds, hardware=_hardware(args))
+    print(json.dumps(result, indent=2) if args.json else result["table"])
+    return 0
+
+
 def _thread_policy(text: str) -> tuple[int, int | None]:
     try:
         rollout, learner = text.split("/")
@@ -503,6 +511,14 @@ def build_parser() -> argparse.ArgumentParser:
     bt.add_argument("--json", action="store_true")
     _add_hardware_args(bt)
     bt.set_defaults(func=cmd_bench_train)
+
+    bl = bench.add_parser("learner", help="the learner's kernels side by side with the alternatives they were chosen over")
+    bl.add_argument("--envs", type=int, default=8)
+    bl.add_argument("--resolution", type=int, default=64)
+    bl.add_argument("--seconds", type=float, default=2.0, help="time per variant")
+    bl.add_argument("--json", action="store_true")
+    _add_hardware_args(bl)
+    bl.set_defaults(func=cmd_bench_learner)
 
     bx = bench.add_parser("explore", help="every method trained reward-free, evaluated on unseen (and Noisy-TV) scenes")
     bx.add_argument("--methods", default=None, help="comma-separated bonuses and reference agents (default: EME, its "

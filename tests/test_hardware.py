@@ -155,6 +155,19 @@ def test_bf16_and_fp32_agree_on_every_bonus(rollout, name):
     assert not torch.equal(b16, b32)
 
 
+def test_training_in_bf16_runs_end_to_end_and_records_its_settings(tmp_path):
+    import json
+    import math
+
+    ckpt = train(TINY, tmp_path / "run", progress=False, hardware=Hardware(device="cpu", precision="bf16", torch_threads=1))
+    rows = _first_rows(tmp_path / "run" / "metrics.csv")
+    assert len(rows) == 2 and all(math.isfinite(float(r[k])) for r in rows for k in ("policy_loss", "bonus_metric_loss"))
+    hardware = json.loads((tmp_path / "run" / "config.json").read_text())["hardware"]
+    assert hardware["precision"] == "bf16" and hardware["device"] == "cpu" and hardware["torch_threads"] == 1
+    state = load_checkpoint(ckpt)
+    assert all(v.dtype == torch.float32 for v in state["policy"].values())  # the weights stay fp32
+
+
 # ----------------------------------------------------------------------------- threads
 
 
@@ -235,8 +248,9 @@ def test_the_automatic_thread_count_leaves_the_cores_other_processes_keep_busy()
     import time
 
     meter = CoreMeter()
-    time.sleep(0.3)
-    assert meter.busy_elsewhere() < 0.5  # nothing else runs (pytest itself is this process)
+    time.sleep(0.5)
+    if meter.busy_elsewhere() > 0.3 or available_cores() < 2:
+        pytest.skip("other processes keep this machine's cores busy: a spinner's share cannot be told apart")
     spinner = subprocess.Popen([sys.executable, "-c", "while True: pass"])
     try:
         time.sleep(0.3)

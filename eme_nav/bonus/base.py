@@ -70,7 +70,8 @@ class LearnedBonus(Bonus):
     """A bonus with networks it trains.
 
     Subclasses build their networks inside ``with self.seeded():``, set ``self.optimizer``,
-    and implement ``terms`` and ``update``; per-episode state that is not a buffer goes through
+    and implement ``terms`` and ``update``; an episodic count kept as ``self.counter`` is
+    checkpointed, other per-episode state that is not a buffer goes through
     ``episodic_state`` / ``load_episodic_state``.
     """
 
@@ -158,11 +159,15 @@ class LearnedBonus(Bonus):
     # ----------------------------------------------------------------------------- checkpoints
 
     def episodic_state(self) -> dict:
-        """Non-tensor per-episode state to checkpoint (episodic counts)."""
-        return {}
+        """Non-tensor per-episode state to checkpoint: the episodic counts of ``self.counter``
+        (an :class:`~eme_nav.bonus.counts.EpisodicCounter`) where the bonus keeps one."""
+        counter = getattr(self, "counter", None)
+        return {} if counter is None else {"counts": counter.state()}
 
     def load_episodic_state(self, state: dict) -> None:
-        pass
+        counter = getattr(self, "counter", None)
+        if counter is not None:
+            counter.load_state(state["counts"])
 
     def get_extra_state(self) -> dict:
         # copies: an optimizer's state_dict holds its live moment tensors, which a module loaded

@@ -106,9 +106,6 @@ class DynamicsModel(nn.Module):
         self.forward_model = (ForwardModel(config.embedding, num_actions, config.hidden, config.probabilistic)
                               if config.forward_model else None)
 
-    def embed(self, x: torch.Tensor) -> torch.Tensor:
-        return self.phi(x)
-
     def predict(self, z: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         if self.forward_model is None:
             raise ConfigError("this dynamics model was built without a forward model (forward_model=False)")
@@ -147,7 +144,7 @@ class DynamicsBonus(LearnedBonus):
 
     def successor_embeddings(self, batch: Transitions) -> tuple[torch.Tensor, torch.Tensor]:
         """``(phi(s_t), phi(s_{t+1}))``, each ``(T, N, D)``, embedding every observation once."""
-        return self.successive(batch, self.model.embed)
+        return self.successive(batch, self.model.phi)
 
     # ----------------------------------------------------------------------------- learning
 
@@ -157,7 +154,7 @@ class DynamicsBonus(LearnedBonus):
 
     def embed_pair(self, x: torch.Tensor, nx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(phi(x), phi(nx))`` with gradients, in one forward pass over both."""
-        z = self.model.embed(torch.cat([x, nx]))
+        z = self.model.phi(torch.cat([x, nx]))
         return z[: len(x)], z[len(x) :]
 
     def update(self, batch: Transitions) -> dict[str, float]:

@@ -253,9 +253,3 @@ class EME(LearnedBonus):
                 r_losses.append(r_loss.detach())
         m, rl = torch.stack(m_losses).mean().item(), torch.stack(r_losses).mean().item()
         return {"metric_loss": m, "reward_loss": rl}
-
-    def episodic_state(self) -> dict:
-        return {"counts": self.counter.state()}
-
-    def load_episodic_state(self, state: dict) -> None:
-        self.counter.load_state(state["counts"])

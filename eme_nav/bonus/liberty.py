@@ -80,7 +80,7 @@ class Liberty(DynamicsBonus):
 
     def distance(self, x_i: torch.Tensor, x_j: torch.Tensor) -> torch.Tensor:
         """d_inv under the current embedding."""
-        return l1_distance(self.model.embed(x_i), self.model.embed(x_j))
+        return l1_distance(self.model.phi(x_i), self.model.phi(x_j))
 
     @torch.no_grad()
     def terms(self, batch: Transitions) -> dict[str, torch.Tensor]:
@@ -91,7 +91,7 @@ class Liberty(DynamicsBonus):
         steps = torch.arange(t_max, device=starts.device).view(-1, 1).expand(t_max, n)
         last_start = torch.where(starts, steps, torch.full_like(steps, -1)).cummax(0).values  # (T, N)
         carried = torch.where(self.has_s0.view(-1, 1, 1, 1), self.s0, batch.x[0])  # no s_0 yet: x[0]
-        z0_carried = self.model.embed(carried)
+        z0_carried = self.model.phi(carried)
         envs = torch.arange(n, device=starts.device).view(1, -1).expand(t_max, n)
         z0 = torch.where((last_start >= 0).unsqueeze(-1), z[last_start.clamp_min(0), envs], z0_carried.unsqueeze(0))
         d = l1_distance(z, z0)

@@ -78,9 +78,3 @@ class NovelD(RND):
             terms["first_visit"] = (self.counter.visit_rollout(batch) == 1).float()
             terms["bonus"] = difference * terms["first_visit"]
         return self._record(terms, novelty=nxt.mean().item(), positive_difference=(difference > 0).float().mean().item())
-
-    def episodic_state(self) -> dict:
-        return {"counts": self.counter.state()}
-
-    def load_episodic_state(self, state: dict) -> None:
-        self.counter.load_state(state["counts"])

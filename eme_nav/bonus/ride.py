@@ -71,9 +71,3 @@ class RIDE(DynamicsBonus):
         inverse = self.model.inverse_loss(z, z_next, a)
         return self.config.forward_coef * forward + self.config.inverse_coef * inverse, {
             "forward_loss": forward, "inverse_loss": inverse}
-
-    def episodic_state(self) -> dict:
-        return {"counts": self.counter.state()}
-
-    def load_episodic_state(self, state: dict) -> None:
-        self.counter.load_state(state["counts"])

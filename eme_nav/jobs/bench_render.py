@@ -6,51 +6,19 @@ tests: the figures go into ``docs/benchmarks.md``.
 
 from __future__ import annotations
 
-import time
 from dataclasses import replace
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
 from eme_nav.env.core import EnvConfig
 from eme_nav.env.vector import ExploreVectorEnv
+from eme_nav.jobs.timing import interleaved
 from eme_nav.render.camera import CameraConfig
 from eme_nav.render.renderer import Renderer
 from eme_nav.sim.simulator import SimConfig, World
 
 MODES = ("raw_cast", "depth", "rgbd", "rgbd_semantic", "env_step")
-
-
-def rss_mb() -> float:
-    """Resident memory of this process in MB (Linux /proc; 0 elsewhere)."""
-    try:
-        for line in Path("/proc/self/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024
-    except OSError:
-        pass
-    return 0.0
-
-
-def _interleaved(runs: dict[str, Callable[[], None]], seconds: float, rounds: int = 7) -> dict[str, float]:
-    """Calls per second of each function: the median over ``rounds`` slices, the functions taking
-    turns, so that a burst of load on a shared machine hits one slice of each, not one function."""
-    rates: dict[str, list[float]] = {name: [] for name in runs}
-    for fn in runs.values():  # warm-up: JIT compilation, caches
-        fn()
-    for _ in range(rounds):
-        for name, fn in runs.items():
-            calls, start = 0, time.perf_counter()
-            end = start + seconds / rounds
-            while True:
-                fn()
-                calls += 1
-                now = time.perf_counter()
-                if now >= end:
-                    break
-            rates[name].append(calls / (now - start))
-    return {name: float(np.median(r)) for name, r in rates.items()}
 
 
 def bench_render(scene: str | Path, envs: int = 8, sizes: tuple[int, ...] = (128, 256), seconds: float = 2.0, seed: int = 0) -> dict:
@@ -88,7 +56,7 @@ def bench_render(scene: str | Path, envs: int = 8, sizes: tuple[int, ...] = (128
             "rgbd_semantic": lambda: renderer.render(*pose(), rgb=True, semantic=True),
             "env_step": lambda: vec.step(actions[next(k) % len(actions)]),
         }
-        rate = _interleaved(runs, seconds)
+        rate = interleaved(runs, seconds)
         fps = {name: r * envs for name, r in rate.items()}
         rows.append({
             "size": size,
@@ -112,7 +80,7 @@ def bench_render(scene: str | Path, envs: int = 8, sizes: tuple[int, ...] = (128
 
 _MEMORY_PROBE = """
 import gc, json, sys, numpy as np
-from eme_nav.jobs.bench_render import rss_mb
+from eme_nav.jobs.timing import rss_mb
 from eme_nav.env.core import EnvConfig
 from eme_nav.env.vector import ExploreVectorEnv
 from eme_nav.sim.simulator import World

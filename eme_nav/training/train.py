@@ -232,18 +232,21 @@ class Rollout:
         self.hidden = hidden
         self.time_env = self.time_policy = 0.0
 
-    def network_input(self, obs: dict[str, np.ndarray]) -> torch.Tensor:
+    def network_input(self, obs: dict[str, np.ndarray], step: bool = True) -> torch.Tensor:
         """Observations packed as uint8 on the CPU, moved to the device (through pinned memory
-        to a GPU) and decoded there into the networks' float input."""
+        to a GPU) and decoded there into the networks' float input.
+
+        ``step``: the envs' per-step observation, packed into one reused pinned buffer (its copy
+        has finished by the next step: the policy's actions are read back in between); anything
+        else (episode ends' final observations) gets a buffer of its own."""
         if self.device.type != "cuda":
             return decode_observations(pack_observations(obs, self.encoder), self.encoder)
-        n = len(obs["rgb" if "rgb" in obs else "depth"])
-        if self._pinned is None or len(self._pinned) != n:
-            packed = pack_observations(obs, self.encoder).pin_memory()
-            if n == self.envs.num_envs:  # the per-step buffer, reused (the copy finishes before the next step)
-                self._pinned = packed
-        else:
+        if step and self._pinned is not None:
             packed = pack_observations(obs, self.encoder, out=self._pinned)
+        else:
+            packed = pack_observations(obs, self.encoder).pin_memory()
+            if step:
+                self._pinned = packed
         return decode_observations(packed.to(self.device, non_blocking=True), self.encoder)
 
     def collect(self, policy: ActorCritic, storage: RolloutStorage, generator: torch.Generator):
@@ -276,7 +279,7 @@ class Rollout:
             done = np.flatnonzero(terminated | truncated)
             if done.size:  # the true last observation of each finished episode
                 finals = {k: np.stack([info["final_obs"][i][k] for i in done]) for k in next_obs}
-                storage.next_x[t, done] = self.network_input(finals)
+                storage.next_x[t, done] = self.network_input(finals, step=False)
                 storage.next_poses[t, done] = torch.as_tensor(finals["pose"])
                 cut = done[truncated[done]]
                 if cut.size:

@@ -1,0 +1,49 @@
+"""The benchmark commands run end to end on tiny budgets and report what docs/benchmarks.md quotes
+(never timed here: their figures are only checked for being there and consistent)."""
+
+from __future__ import annotations
+
+import pytest
+
+from eme_nav.jobs.bench_learner import bench_learner
+from eme_nav.jobs.bench_train import PHASES, bench_train
+from eme_nav.rl.hardware import Hardware
+
+
+@pytest.fixture(scope="module")
+def trained():
+    return bench_train("scenes/train/train_000", envs=2, updates=1, rounds=1, bonuses=("none", "eme"),
+                       hardware=Hardware(device="cpu"), thread_policies=((1, 1), (1, None)), background_load=1)
+
+
+def test_bench_train_reports_every_phase_the_settings_and_the_ratios(trained):
+    r = trained
+    assert r["background_load"] == 1 and r["env_only"]["sps"] > 0 and r["ppo_update_gflop"] > 0
+    assert [v["name"] for v in r["variants"]] == ["none@fp32,r1/u1", "eme@fp32,r1/u1", "none@fp32,r1/uauto", "eme@fp32,r1/uauto"]
+    for v in r["variants"]:
+        assert set(v["seconds_per_update"]) == set(PHASES.values())
+        assert v["seconds_per_update"]["rollout_env"] > 0 and v["seconds_per_update"]["ppo_update"] > 0
+        assert v["sps"] == pytest.approx(2 * 128 / v["seconds_per_update_total"], rel=0.01)
+        assert v["x_env_only"] == pytest.approx(v["sps"] / r["env_only"]["sps"], rel=0.01)
+        assert v["ppo_update_gflop_per_s"] > 0 and 0 < v["learner_share"] < 1
+        h = v["hardware"]
+        assert h["device"] == "cpu" and h["precision"] == "fp32" and h["rollout_threads"] == 1
+        assert (v["bonus"] == "eme") == (v["seconds_per_update"]["bonus_update"] > 0)
+    fixed, auto = r["variants"][0], r["variants"][2]
+    assert fixed["learner_threads_used"] == 1 and fixed["hardware"]["torch_threads"] == 1
+    assert auto["hardware"]["torch_threads"] == "auto" and auto["learner_threads_used"] >= 1
+    assert r["variants"][1]["cost_vs_ppo"] == pytest.approx(
+        r["variants"][1]["seconds_per_update_total"] / fixed["seconds_per_update_total"], rel=0.01)
+    assert "| PPO + eme | fp32 | 1/auto" in r["table"] and "1 busy processes beside it" in r["table"]
+
+
+def test_bench_learner_measures_each_choice_against_its_alternatives():
+    r = bench_learner(seconds=0.05, hardware=Hardware(device="cpu"))
+    groups = r["groups"]
+    assert len(groups) == 6
+    first = next(iter(groups.values()))["variants"]
+    assert list(first) == ["fp32 NCHW", "fp32 channels-last", "bf16 channels-last"]
+    assert first["fp32 NCHW"]["speed_vs_first"] == 1.0 and all(v["gflop_per_s"] > 0 for v in first.values())
+    for g in groups.values():
+        assert all(v["ms"] > 0 for v in g["variants"].values())
+    assert "fused" in r["table"] and "torch.vmap over 6 models" in r["table"]
