@@ -34,7 +34,7 @@ def test_bench_train_reports_every_phase_the_settings_and_the_ratios(trained):
     assert auto["hardware"]["torch_threads"] == "auto" and auto["learner_threads_used"] >= 1
     assert r["variants"][1]["cost_vs_ppo"] == pytest.approx(
         r["variants"][1]["seconds_per_update_total"] / fixed["seconds_per_update_total"], rel=0.01)
-    assert "| PPO + eme | fp32 | 1/auto" in r["table"] and "1 busy processes beside it" in r["table"]
+    assert "| PPO + eme | fp32 | 1/auto" in r["table"] and "1 busy process beside it" in r["table"]
 
 
 def test_bench_learner_measures_each_choice_against_its_alternatives():

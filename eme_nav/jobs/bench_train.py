@@ -146,9 +146,10 @@ def bench_train(scenes: str = "train", envs: int = 8, resolution: int = 64, upda
 def _table(r: dict) -> str:
     first = r["variants"][0]["hardware"]
     lines = [
-        f"{r['envs']} envs, {r['resolution']}x{r['resolution']} RGB-D, scenes {r['scenes']}, {r['rounds']} rounds x "
-        f"{r['updates_per_round']} updates; device {first['device']} ({first['device_name']}), {r['cores']} cores, "
-        f"torch {r['torch']}" + (f"; {r['background_load']} busy processes beside it" if r["background_load"] else ""),
+        f"{r['envs']} envs, {r['resolution']}x{r['resolution']} RGB-D, scenes {r['scenes']}, {r['rounds']} "
+        f"round{'s' if r['rounds'] > 1 else ''} x {r['updates_per_round']} update{'s' if r['updates_per_round'] > 1 else ''}; device {first['device']} ({first['device_name']}), {r['cores']} cores, "
+        f"torch {r['torch']}" + (f"; {r['background_load']} busy process{'es' if r['background_load'] > 1 else ''} beside it"
+                                  if r["background_load"] else ""),
         "| variant | precision | threads: rollout/learner (used) | steps/s | x env-only | cost vs PPO | rollout env s "
         "| rollout policy s | bonus compute s | PPO update s | bonus update s | PPO GFLOP/s | learner share |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|",

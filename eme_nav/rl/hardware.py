@@ -4,7 +4,7 @@ Rendering always stays on the CPU (Embree); the policy and every bonus network g
 device. The thread policy exists because torch's OpenMP threads compete for the cores with
 Embree's thread pool and with whatever else runs on the machine, and an OpenMP team with a
 thread waiting for a busy core stalls at every barrier (measured on 2 cores with one busy
-process beside training: a PPO update 4x slower on 2 threads than on 1). So:
+process beside training: a PPO update 3.5x slower on 2 threads than on 1). So:
 
 * while the environments step, torch runs the policy on a handful of observations with
   ``rollout_threads`` (default 1: the ray cast keeps the cores);
@@ -185,7 +185,7 @@ def torch_threads(n: int) -> Iterator[None]:
 
 def adam(params, lr: float, eps: float = 1e-8) -> torch.optim.Adam:
     """Adam with its fused kernel: one pass over every parameter instead of several per tensor
-    (a PPO step on the 2-core machine: 1.2 ms instead of 3.5 ms; docs/benchmarks.md)."""
+    (a PPO step on the 2-core machine: 1.0 ms instead of 3.5 ms; docs/benchmarks.md)."""
     return torch.optim.Adam(params, lr=lr, eps=eps, fused=True)
 
 
