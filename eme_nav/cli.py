@@ -173,6 +173,17 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def _option(text: str) -> tuple[str, object]:
+    """``KEY=VALUE`` with VALUE read as JSON where it parses (numbers, true/false), else as text."""
+    key, sep, value = text.partition("=")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"{text!r}: write KEY=VALUE, e.g. updates=64")
+    try:
+        return key, json.loads(value)
+    except json.JSONDecodeError:
+        return key, value
+
+
 def cmd_train(args) -> int:
     from eme_nav.training.train import TrainConfig, train
 
@@ -181,7 +192,7 @@ def cmd_train(args) -> int:
     config = TrainConfig(scenes=args.scenes, bonus=args.bonus, total_steps=args.steps, num_envs=args.envs, seed=args.seed,
                          resolution=args.resolution, semantic=args.semantic, recurrent=args.recurrent, reward=args.reward,
                          checkpoint_every=args.checkpoint_every, max_scale=args.max_scale, bonus_coef=args.bonus_coef,
-                         episode_steps=args.episode_steps, noisy_tv=args.noisy_tv,
+                         bonus_options=dict(args.bonus_option), episode_steps=args.episode_steps, noisy_tv=args.noisy_tv,
                          ppo=PPOConfig(num_steps=args.rollout_steps, lr=args.lr, entropy_coef=args.entropy_coef,
                                        epochs=args.epochs, num_minibatches=args.minibatches, clip=args.clip))
     ckpt = train(config, args.out, resume=args.resume, progress=not args.quiet, hardware=_hardware(args))
@@ -308,6 +319,15 @@ def cmd_bench_learner(args) -> int:
     return 0
 
 
+def cmd_eme_factor(args) -> int:
+    from eme_nav.jobs.eme_factor import eme_factor, table
+
+    result = eme_factor(args.run, unseen=args.unseen, envs=args.envs, steps=args.steps, seed=args.seed,
+                        hardware=_hardware(args))
+    print(json.dumps(result, indent=2) if args.json else table(result))
+    return 0
+
+
 def _thread_policy(text: str) -> tuple[int, int | None]:
     try:
         rollout, learner = text.split("/")
@@ -336,13 +356,16 @@ def cmd_bench_explore(args) -> int:
     config = ExploreBenchConfig(methods=methods, seeds=args.seeds, steps=args.steps, envs=args.envs, resolution=args.resolution,
                                 train_scenes=args.train_scenes, test_scenes=args.test_scenes, episodes=args.episodes,
                                 episode_steps=args.episode_steps, lr=args.lr, entropy_coef=args.entropy_coef,
-                                rollout_steps=args.rollout_steps, train_noisy_tv=args.train_noisy_tv, reward=args.reward,
+                                rollout_steps=args.rollout_steps, recurrent=not args.feed_forward,
+                                train_noisy_tv=args.train_noisy_tv, reward=args.reward, eval_points=args.eval_points,
+                                curve_episodes=args.curve_episodes, extra_test_scenes=tuple(args.extra_test_scenes),
+                                bonus_coef=args.bonus_coef, bonus_options=dict(args.bonus_option),
                                 sps_rounds=args.sps_rounds, workers=args.workers)
     run_benchmark(config, args.out, progress=not args.quiet, hardware=_hardware(args))
     out = Path(args.out)
     print((out / "summary.md").read_text())
-    print(f"wrote {out / 'summary.json'}, {out / 'summary.md'}, {out / 'training_coverage.png'}, {out / 'heldout_clean.png'}, "
-          f"{out / 'heldout_noisy.png'}; runs in {out / 'runs'}")
+    print(f"wrote {out / 'summary.json'}, {out / 'summary.md'} and plots ({', '.join(p.name for p in sorted(out.glob('*.png')))}) "
+          f"in {out}; runs in {out / 'runs'}")
     return 0
 
 
@@ -427,8 +450,10 @@ def build_parser() -> argparse.ArgumentParser:
     reward.add_argument("--reward-free", dest="reward", action="store_const", const="none", help="no extrinsic reward (default)")
     reward.add_argument("--reward", dest="reward", choices=["none", "coverage"], help="coverage: new m² per step")
     tr.set_defaults(reward="none")
-    tr.add_argument("--bonus-coef", type=float, default=None, help="weight of the normalised bonus (default: the method's own)")
+    tr.add_argument("--bonus-coef", type=float, default=None, help="weight of the normalised bonus (default 1 for every bonus)")
     tr.add_argument("--max-scale", type=float, default=30.0, help="EME's M")
+    tr.add_argument("--bonus-option", type=_option, action="append", default=[], metavar="KEY=VALUE",
+                    help="an EMEConfig setting for eme/eme-static/eme-ep, e.g. updates=64 or replay=8192 (repeatable)")
     tr.add_argument("--checkpoint-every", type=int, default=10, help="updates between checkpoints")
     tr.add_argument("--episode-steps", type=int, default=500, help="episode length")
     tr.add_argument("--noisy-tv", action="store_true", help="train with the Noisy-TV screen in every scene (the curiosity trap)")
@@ -444,6 +469,16 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--out", required=True)
     _add_hardware_args(tr)
     tr.set_defaults(func=cmd_train)
+
+    ef = sub.add_parser("eme-factor", help="EME's scale factor on a trained run's houses against unseen ones")
+    ef.add_argument("run", help="a training run's folder (RUN/ckpt.pt) of eme, eme-static or eme-ep")
+    ef.add_argument("--unseen", default="test", help="the unseen houses: a split name, a folder or a scene")
+    ef.add_argument("--envs", type=int, default=8)
+    ef.add_argument("--steps", type=int, default=128, help="rollout length per env in each set of houses")
+    ef.add_argument("--seed", type=int, default=0)
+    ef.add_argument("--json", action="store_true")
+    _add_hardware_args(ef)
+    ef.set_defaults(func=cmd_eme_factor)
 
     ev = sub.add_parser("eval", help="coverage of a checkpoint or a reference agent on (unseen) scenes")
     who = ev.add_mutually_exclusive_group(required=True)
@@ -523,7 +558,7 @@ def build_parser() -> argparse.ArgumentParser:
     bx = bench.add_parser("explore", help="every method trained reward-free, evaluated on unseen (and Noisy-TV) scenes")
     bx.add_argument("--methods", default=None, help="comma-separated bonuses and reference agents (default: EME, its "
                     "ablations, the six baselines, random and frontier)")
-    bx.add_argument("--seeds", type=int, default=3)
+    bx.add_argument("--seeds", type=int, default=5)
     bx.add_argument("--steps", type=int, default=51_200, help="training steps per learned run")
     bx.add_argument("--envs", type=int, default=8)
     bx.add_argument("--resolution", type=int, default=64)
@@ -534,6 +569,19 @@ def build_parser() -> argparse.ArgumentParser:
     bx.add_argument("--lr", type=float, default=None, help="PPO learning rate (default: the paper's 7e-5)")
     bx.add_argument("--entropy-coef", type=float, default=None, help="PPO entropy bonus (default: the paper's 5e-5)")
     bx.add_argument("--rollout-steps", type=int, default=128)
+    bx.add_argument("--feed-forward", action="store_true", help="drop the policy's GRU (default: SimpleCNN + GRU, "
+                    "hidden 512, the paper's Table 8)")
+    bx.add_argument("--eval-points", type=int, default=4, metavar="K", help="checkpoints per learned run evaluated "
+                    "on the test split for the held-out learning curve, evenly spaced, the last at the end (0: none)")
+    bx.add_argument("--curve-episodes", type=int, default=1, help="episodes per test scene at each intermediate "
+                    "point of the held-out learning curve")
+    bx.add_argument("--extra-test-scenes", nargs="+", default=[], metavar="PATH", help="further unseen scene folders "
+                    "(e.g. ../shared/scenes/aws_small_house) on which every final policy is evaluated clean, "
+                    "reported apart from the test split; may be added to a finished benchmark")
+    bx.add_argument("--bonus-coef", type=float, default=None,
+                    help="every learned method's bonus coefficient (default 1 for all; an ablation of it)")
+    bx.add_argument("--bonus-option", type=_option, action="append", default=[], metavar="KEY=VALUE",
+                    help="an EMEConfig setting for eme/eme-static/eme-ep runs, e.g. updates=4 (repeatable)")
     bx.add_argument("--train-noisy-tv", action="store_true", help="train every method with the Noisy-TV screen on "
                     "(evaluation is clean and Noisy-TV either way)")
     bx.add_argument("--reward", default="none", choices=["none", "coverage"],

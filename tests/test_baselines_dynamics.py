@@ -139,12 +139,13 @@ def test_seeded_from_its_own_generator_and_global_rng_left_alone(kind):
     assert not all(torch.equal(p, q) for p, q in zip(a.parameters(), c.parameters()))
 
 
-def test_registry_builds_every_baseline_with_its_default_coefficient():
+def test_registry_builds_every_baseline_with_one_coefficient_for_all():
+    """The fair head-to-head: every bonus weighs 1 on its normalised value (plain PPO 0)."""
     spec = BonusSpec(4, RES, RES, A, N, seed=0)
-    coefs = {"icm": 0.005, "ride": 0.1, "ride-noep": 0.1, "e3b": 0.1, "liberty": 0.05}
-    for name, coef in coefs.items():
+    for name in ("icm", "ride", "ride-noep", "e3b", "liberty"):
         bonus = make_bonus(name, spec)
-        assert bonus.name == name and default_coef(name) == coef
+        assert bonus.name == name and default_coef(name) == 1.0
+    assert default_coef("none") == 0.0
     assert make_bonus("ride", spec).config.episodic and not make_bonus("ride-noep", spec).config.episodic
 
 

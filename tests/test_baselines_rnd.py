@@ -88,7 +88,7 @@ def test_networks_are_the_official_ones():
 
 
 def test_registry_names_and_default_coefficients():
-    assert default_coef("rnd") == 0.1 and default_coef("noveld") == 1.0 and default_coef("noveld-noep") == 1.0
+    assert default_coef("rnd") == 1.0 and default_coef("noveld") == 1.0 and default_coef("noveld-noep") == 1.0
     assert isinstance(make_bonus("rnd", spec()), RND) and not isinstance(make_bonus("rnd", spec()), NovelD)
     assert make_bonus("noveld", spec()).noveld.episodic and not make_bonus("noveld-noep", spec()).noveld.episodic
     with pytest.raises(ConfigError):

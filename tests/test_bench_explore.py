@@ -8,7 +8,7 @@ from dataclasses import replace
 import pytest
 
 from eme_nav.agents import AGENTS
-from eme_nav.jobs.bench_explore import ExploreBenchConfig, run_benchmark
+from eme_nav.jobs.bench_explore import ExploreBenchConfig, curve_updates, run_benchmark
 from eme_nav.bonus.registry import BONUSES
 from eme_nav.errors import ConfigError
 
@@ -35,10 +35,39 @@ def test_every_method_trains_and_evaluates_clean_and_noisy(bench):
         if method in BONUSES:
             assert row["kind"] == "learned" and row["run_sps"]["mean"] > 0
             assert len(row["curve"]["steps"]) == len(row["curve"]["mean"])
-    for name in ("summary.json", "summary.md", "training_coverage.png", "heldout_clean.png", "heldout_noisy.png"):
+    for name in ("summary.json", "summary.md", "training_coverage.png", "heldout_clean.png", "heldout_noisy.png",
+                 "heldout_iqm.png", "prob_improvement_clean.png", "prob_improvement_noisy.png", "heldout_curve.png"):
         assert (out / name).stat().st_size > 0
     table = (out / "summary.md").read_text()
     assert all(f"| {m} |" in table for m in TINY.methods)
+    assert "IQM [95% CI]" in table and "stratified-bootstrap" in table and "P(> EME)" in table
+
+
+def test_the_summary_ranks_methods_on_a_seeds_by_houses_score_matrix(bench):
+    out, summary = bench
+    assert summary["houses"] == ["test_000"] and summary["statistics"]["replicates"] == 2000
+    for method, row in summary["methods"].items():
+        for name in ("clean", "noisy"):
+            r = row[name]
+            assert r["scores"] == [[r["per_seed"][0]]]  # one seed, one house
+            low, high = r["iqm"]["ci"]
+            assert low <= r["iqm"]["value"] <= high and r["mean_ci"][0] <= r["coverage"]["mean"] <= r["mean_ci"][1]
+            assert set(r["prob_improvement"]) == {"random", "eme"} - {method}
+            for p in r["prob_improvement"].values():
+                assert p["p"] in (0.0, 0.5, 1.0) and p["ci"] == [p["p"], p["p"]]  # one seed: a single pair
+        curve = row["heldout_curve"]
+        if method in AGENTS:  # reference agents do not learn: their final evaluation, drawn flat
+            assert curve == {"flat": True, "iqm": row["clean"]["iqm"]["value"], "ci": row["clean"]["iqm"]["ci"]}
+        else:  # one update: its one point is the final evaluation
+            assert curve["updates"] == [1] and curve["steps"] == [32] and curve["iqm"] == [row["clean"]["iqm"]["value"]]
+            assert (out / "runs" / method / "seed0" / "ckpt_u00001.pt").is_file()
+
+
+def test_curve_points_are_evenly_spaced_and_end_at_the_last_update():
+    assert curve_updates(50, 4) == (13, 25, 38, 50)
+    assert curve_updates(2, 4) == (1, 2) and curve_updates(1, 4) == (1,) and curve_updates(50, 0) == ()
+    assert TINY.train_config("eme", 0).recurrent and replace(TINY, recurrent=False).train_config("eme", 0).recurrent is False
+    assert replace(TINY, steps=64, eval_points=2).train_config("eme", 0).keep_checkpoints == (1, 2)
 
 
 def test_a_rerun_only_runs_missing_jobs_and_refuses_other_settings(bench):
@@ -102,3 +131,71 @@ def test_training_with_the_noisy_tv_is_a_setting_of_the_benchmark(tmp_path):
     (tmp_path / "benchmark.json").write_text(json.dumps(saved))
     with pytest.raises(ConfigError, match="different train_noisy_tv"):
         run_benchmark(config, tmp_path, progress=False)
+
+
+def _mtimes(root) -> dict:
+    return {p: p.stat().st_mtime_ns for p in root.rglob("*.json")}
+
+
+def test_held_out_curves_and_extra_scenes_resume_one_point_at_a_time(tmp_path):
+    config = replace(TINY, methods=("none", "random"), seeds=2, steps=64, eval_points=2)
+    summary = run_benchmark(config, tmp_path, progress=False)
+    run = tmp_path / "runs" / "none" / "seed1"
+    assert [json.loads((run / "curve" / f"u0000{u}.json").read_text())["global_step"] for u in (1, 2)] == [32, 64]
+    assert (run / "ckpt_u00001.pt").is_file() and (run / "ckpt_u00002.pt").is_file()
+    curve = summary["methods"]["none"]["heldout_curve"]
+    assert curve["steps"] == [32, 64] and curve["episodes_per_scene"] == [1, 1] and len(curve["ci"]) == 2
+    assert len(summary["methods"]["none"]["clean"]["scores"]) == 2  # seeds x houses
+    assert "extra_test_scenes" not in summary["methods"]["none"]
+
+    before = _mtimes(tmp_path / "runs")  # extra scenes added later: only their evaluations run
+    more = replace(config, extra_test_scenes=("scenes/test/test_001",))
+    summary = run_benchmark(more, tmp_path, progress=False)
+    after = _mtimes(tmp_path / "runs")
+    extras = [*tmp_path.glob("runs/*/seed*/extra/test_001.json"),  # the result, and evaluate's copy beside its maps
+              *tmp_path.glob("runs/*/seed*/extra/test_001/eval.json")]
+    assert {p for p in after if after[p] != before.get(p)} == set(extras)
+    extra = summary["methods"]["none"]["extra_test_scenes"]["test_001"]
+    assert len(extra["scores"]) == 2 and extra["iqm"]["ci"][0] <= extra["iqm"]["value"] <= extra["iqm"]["ci"][1]
+    assert summary["houses"] == ["test_000"]  # reported apart from the test split
+    assert "Extra unseen scenes" in (tmp_path / "summary.md").read_text()
+
+    run_benchmark(more, tmp_path, progress=False)  # nothing left to do
+    assert _mtimes(tmp_path / "runs") == after
+    (run / "curve" / "u00001.json").unlink()  # one lost curve point: only it is evaluated again
+    run_benchmark(more, tmp_path, progress=False)
+    again = _mtimes(tmp_path / "runs")
+    assert {p for p in again if again[p] != after.get(p)} == {run / "curve" / "u00001.json"}
+
+    with pytest.raises(ConfigError, match="different eval_points"):
+        run_benchmark(replace(more, eval_points=3), tmp_path, progress=False)
+    saved = json.loads((tmp_path / "benchmark.json").read_text())
+    for key in ("recurrent", "eval_points", "curve_episodes", "extra_test_scenes"):
+        del saved[key]  # written before these settings: feed-forward runs without kept checkpoints
+    (tmp_path / "benchmark.json").write_text(json.dumps(saved))
+    with pytest.raises(ConfigError, match="different recurrent, eval_points"):
+        run_benchmark(more, tmp_path, progress=False)
+
+
+def test_cli_names_a_bad_curve_setting(tmp_path, capsys):
+    from eme_nav.cli import main
+
+    assert main(["bench", "explore", "--eval-points", "-1", "--out", str(tmp_path)]) == 2
+    assert "--eval-points must be >= 0" in capsys.readouterr().err
+    same = ["scenes/test/test_000", "scenes/val/test_000"]
+    assert main(["bench", "explore", "--extra-test-scenes", *same, "--out", str(tmp_path)]) == 2
+    assert "--extra-test-scenes" in capsys.readouterr().err
+
+
+def test_ablation_settings_reach_the_training_runs():
+    """--bonus-option and --bonus-coef are how the docs' ablation rows are run."""
+    config = ExploreBenchConfig(methods=("eme", "eme-ep", "random"), bonus_options={"updates": 4, "replay": 1024})
+    assert config.train_config("eme", 0).bonus_options == {"updates": 4, "replay": 1024}
+    assert config.train_config("none", 0).bonus_options == {}  # what the reference agents' env config comes from
+    with pytest.raises(ConfigError, match="--bonus-option sets EME's settings"):
+        ExploreBenchConfig(methods=("eme", "rnd"), bonus_options={"updates": 4})
+    with pytest.raises(ConfigError, match="EME's options are"):
+        ExploreBenchConfig(methods=("eme",), bonus_options={"steps": 4})
+    coef = ExploreBenchConfig(methods=("rnd", "random"), bonus_coef=0.1)
+    assert coef.train_config("rnd", 0).coef == 0.1 and coef.train_config("none", 0).coef == 0.0
+    assert ExploreBenchConfig(methods=("rnd",)).train_config("rnd", 0).coef == 1.0

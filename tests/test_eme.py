@@ -8,6 +8,7 @@ import torch
 
 from eme_nav.bonus.counts import CountConfig, EpisodicCounter, pose_keys
 from eme_nav.bonus.eme import EME, EMEConfig, policy_kl, reward_gap, zeta_scale
+from eme_nav.bonus.replay import RolloutReplay
 from eme_nav.errors import ConfigError
 from eme_nav.render.camera import CameraConfig
 from eme_nav.rl.encoder import EncoderConfig, obs_to_tensor
@@ -44,9 +45,12 @@ def test_distance_is_zero_on_identical_states_and_symmetric_after_training(seen)
     bonus = eme()
     policy = ActorCritic(EncoderConfig(hidden=32), RES, RES, 3)
     x, nx = seen[:96], seen[96:]
-    a, r = torch.zeros(96, dtype=torch.long), torch.zeros(96)
+    r = torch.zeros(96)
+    logits = policy(x, policy.initial_hidden(96), torch.ones(96))[0].detach()
     for _ in range(5):
-        loss = bonus.metric_loss(x, nx, a, r, policy(x, policy.initial_hidden(96), torch.ones(96))[0].detach(), torch.randperm(96))
+        perm = torch.randperm(96)
+        target = bonus.metric_target(x, nx, r, logits, torch.zeros(96, dtype=torch.bool), perm)["target"]
+        loss = bonus.metric_loss(x, target, perm)
         bonus.optimizer.zero_grad()
         loss.backward()
         bonus.optimizer.step()
@@ -76,13 +80,13 @@ def test_variance_correction_recovers_the_gap_of_expected_rewards():
 
 def test_eq9_loss_decreases_on_a_fixed_batch(seen):
     bonus = eme(lr=3e-4)
-    x, nx = seen[:64], seen[64:128]
-    a, r = torch.randint(0, 3, (64,), generator=torch.Generator().manual_seed(0)), torch.zeros(64)
+    x, nx, r = seen[:64], seen[64:128], torch.zeros(64)
     logits = torch.randn(64, 3, generator=torch.Generator().manual_seed(1))
     perm = torch.randperm(64, generator=torch.Generator().manual_seed(2))
+    target = bonus.metric_target(x, nx, r, logits, torch.zeros(64, dtype=torch.bool), perm)["target"]
     losses = []
     for _ in range(40):
-        loss = bonus.metric_loss(x, nx, a, r, logits, perm)
+        loss = bonus.metric_loss(x, target, perm)
         bonus.optimizer.zero_grad()
         loss.backward()
         bonus.optimizer.step()
@@ -100,10 +104,11 @@ def test_scale_factor_is_above_one_on_unseen_states_and_near_one_on_well_visited
         bonus.optimizer.zero_grad()
         loss.backward()
         bonus.optimizer.step()
+    forward = torch.tensor([0.0, -1e9, -1e9]).expand(len(seen), 3)  # a policy that takes the trained action
     with torch.no_grad():
-        reference = bonus.zeta(seen, a).mean()  # the rollout's own mean: the ensemble trained on these states
-        f_seen = zeta_scale(bonus.zeta(seen, a), reference, bonus.config.max_scale)
-        f_unseen = zeta_scale(bonus.zeta(unseen, a), reference, bonus.config.max_scale)
+        reference = bonus.zeta(seen, forward).mean()  # the rollout's own mean: the ensemble trained on these states
+        f_seen = zeta_scale(bonus.zeta(seen, forward), reference, bonus.config.max_scale)
+        f_unseen = zeta_scale(bonus.zeta(unseen, forward), reference, bonus.config.max_scale)
     assert f_seen.median() == pytest.approx(1.0) and f_seen.mean() < 1.6
     assert f_unseen.mean() > 1.5 * f_seen.mean() and f_unseen.median() > 1.3
     assert f_unseen.max() > 5.0 and f_unseen.max() <= bonus.config.max_scale  # spans (1, M]
@@ -113,7 +118,7 @@ def test_raw_variance_alone_would_pin_the_factor_at_one(seen):
     """The public release's defect: clamp(zeta, 1, M) with raw zeta < 1 is always 1."""
     bonus = eme()
     with torch.no_grad():
-        zeta = bonus.rewards.variance(seen, torch.zeros(len(seen), dtype=torch.long))
+        zeta = bonus.rewards.zeta(seen, torch.zeros(len(seen), 3))
     assert zeta.max() < 1.0
     assert torch.all(torch.clamp(zeta, 1.0, 30.0) == 1.0)
 
@@ -130,8 +135,9 @@ def test_the_zeta_reference_is_the_scored_rollout_under_the_current_ensemble(see
     batch = _rollout(seen).transitions()
     terms = bonus.terms(batch)
     with torch.no_grad():
-        zeta = bonus.zeta(batch.flat("x"), batch.flat("actions"))
+        zeta = bonus.zeta(batch.flat("x"), batch.flat("logits"))
     assert torch.allclose(terms["scale"].reshape(-1), zeta_scale(zeta, zeta.mean(), 30.0))
+    assert bonus.stats()["scale_mean"] == pytest.approx(terms["scale"].mean().item(), rel=1e-5)
     above = bonus.stats()["scale_above_one"]
     assert 0.1 < above < 0.9 and above == pytest.approx((terms["scale"] > 1).float().mean().item())
     assert bonus.stats()["zeta_raw"] == pytest.approx(zeta.mean().item(), rel=1e-5)
@@ -154,29 +160,76 @@ def test_compute_equals_distance_times_factor_and_update_trains(seen):
     storage = _rollout(seen)
     b = bonus.compute(storage.transitions())
     x, nx = storage.transitions().flat("x"), storage.transitions().flat("next_x")
-    a = storage.transitions().flat("actions")
     with torch.no_grad():
-        zeta = bonus.zeta(x, a)
+        zeta = bonus.zeta(x, storage.transitions().flat("logits"))
         expected = bonus.distance(x, nx) * zeta_scale(zeta, zeta.mean(), bonus.config.max_scale)
     assert torch.allclose(b.reshape(-1), expected, rtol=1e-4)
     assert (b >= 0).all() and torch.isfinite(b).all()
     before = [p.clone() for p in bonus.metric.parameters()]
     metrics = bonus.update(storage.transitions())
-    assert set(metrics) == {"metric_loss", "reward_loss"}
+    assert set(metrics) == {"metric_loss", "target", "reward_gap", "bootstrap", "kl", "reward_loss",
+                            "d_E_now", "d_E_initial", "d_E_drift", "replay"}
+    assert metrics["reward_gap"] == 0.0  # reward-free: |r_i - r_j| = 0, so Proposition 3's gap is 0
     assert any(not torch.equal(p0, p1) for p0, p1 in zip(before, bonus.metric.parameters()))
 
 
-def test_the_update_reuses_the_zeta_of_compute_and_matches_recomputing_it(seen):
-    """zeta is computed once per rollout: the update's Eq. 9 targets use the value compute kept,
-    which equals what a fresh pass would give (the ensemble does not move during the metric steps)."""
+def test_zeta_is_the_expectation_over_the_policy_not_the_action_taken(seen):
+    """Eq. 8: zeta(s) = sum_a pi(a|s) Var_k g_k(s, a); the action taken does not enter."""
+    bonus = eme()
+    x = seen[:32]
+    logits = torch.randn(32, 3, generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        per_action = bonus.rewards(x).var(dim=1, unbiased=False)  # (B, A)
+        zeta = bonus.zeta(x, logits)
+        one_hot = bonus.zeta(x, torch.tensor([0.0, -1e9, -1e9]).expand(32, 3))  # pi = always action 0
+    assert torch.allclose(zeta, (torch.softmax(logits, -1) * per_action).sum(-1), rtol=1e-5)
+    assert torch.allclose(one_hot, per_action[:, 0], rtol=1e-5)
+
+
+def test_the_update_draws_from_a_replay_of_past_rollouts_and_trains_the_metric(seen):
+    """Algorithm 1: D_tau keeps past rollouts (up to its capacity); the metric moves away from
+    its initialisation under training, and the drift is what the update reports."""
+    bonus = eme(replay=64, updates=20, lr=1e-3)  # 64 transitions: two rollouts of 16 x 2
+    first, second, third = (_rollout(seen[k:]).transitions() for k in (0, 40, 80))
+    m1 = bonus.update(first)
+    assert len(bonus.replay) == 32 and m1["d_E_drift"] > 0
+    bonus.update(second)
+    assert len(bonus.replay) == 64
+    m3 = bonus.update(third)
+    assert len(bonus.replay) == 64  # the oldest rollout made room
+    kept = [c["frames"][:32].float() for c in bonus.replay.chunks]
+    assert not any(torch.allclose(k, first.flat("x"), atol=2e-3) for k in kept)
+    assert any(torch.allclose(k, third.flat("x"), atol=2e-3) for k in kept)
+    assert m3["d_E_drift"] > m1["d_E_drift"] and m3["d_E_initial"] > 0
+
+
+def test_replay_returns_each_transition_with_its_true_successor(seen):
+    """The successor of a stored transition is the next row, or next_x at episode ends and the last step."""
     storage = _rollout(seen)
-    fresh, reusing = eme(), eme()
+    storage.terminated[5, 1] = True
+    storage.next_x[5, 1] = seen[-1]
     batch = storage.transitions()
-    reusing.compute(batch)
-    assert reusing.kept(batch, "zeta") is not None and fresh.kept(batch, "zeta") is None
-    assert fresh.update(batch) == pytest.approx(reusing.update(batch), rel=1e-5)
-    for p, q in zip(fresh.parameters(), reusing.parameters()):
-        assert torch.allclose(p, q, atol=1e-6)
+    replay = RolloutReplay(1000)
+    replay.add(batch, tag=torch.arange(32))
+    mb = replay.sample(400, torch.Generator().manual_seed(0))
+    x, nx = batch.flat("x"), batch.flat("next_x")
+    for i, tag in enumerate(mb["tag"].tolist()):
+        assert torch.allclose(mb["x"][i], x[tag], atol=2e-3) and torch.allclose(mb["next_x"][i], nx[tag], atol=2e-3)
+        assert mb["terminated"][i] == batch.flat("terminated")[tag]
+    assert mb["x"].is_contiguous(memory_format=torch.channels_last)
+
+
+def test_the_bootstrapped_term_stops_at_termination(seen):
+    bonus = eme()
+    x, nx, r, logits = seen[:8], seen[8:16], torch.zeros(8), torch.zeros(8, 3)
+    perm = torch.roll(torch.arange(8), 1)
+    live = bonus.metric_target(x, nx, r, logits, torch.zeros(8, dtype=torch.bool), perm)
+    ended = torch.zeros(8, dtype=torch.bool)
+    ended[3] = True  # pairs (3, perm[3]) and (i, 3) with perm[i] == 3 lose the bootstrap
+    cut = bonus.metric_target(x, nx, r, logits, ended, perm)
+    dead = ended | ended[perm]
+    assert (cut["bootstrap"][dead] == 0).all() and torch.equal(cut["bootstrap"][~dead], live["bootstrap"][~dead])
+    assert (live["bootstrap"] > 0).all() and (cut["kl"] == 0).all()
 
 
 def test_ablations_static_and_episodic(seen):

@@ -93,7 +93,7 @@ def test_ppo_update_moves_the_policy_towards_positive_advantages():
     with torch.no_grad():
         logp, _, values, _ = policy.evaluate(x.reshape(-1, 4, 64, 64), torch.zeros(t * n, 0), torch.zeros(t * n), actions.reshape(-1))
     batch = PPOBatch(x, actions, logp.view(t, n), values.view(t, n), torch.ones(t, n), values.view(t, n) + 1.0,
-                     torch.zeros(t, n, dtype=torch.bool), torch.zeros(n, 0))
+                     torch.zeros(t, n, dtype=torch.bool), torch.zeros(t, n, 0))
     opt = torch.optim.Adam(policy.parameters(), lr=1e-3)
     cfg = PPOConfig(epochs=4, num_minibatches=4, normalize_advantages=False)
     stats = ppo_update(policy, opt, batch, cfg, clip=0.2)
@@ -103,6 +103,43 @@ def test_ppo_update_moves_the_policy_towards_positive_advantages():
     for key in ("policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac", "explained_variance"):
         assert np.isfinite(stats[key])
     assert stats["approx_kl"] > 0
+
+
+def test_advantages_are_normalised_over_the_whole_batch_not_per_minibatch():
+    """With one-sample minibatches, per-minibatch normalisation could not normalise at all; over
+    the whole batch the update is the same for advantages A and 10 A + 3."""
+    t, n = 4, 2
+    x = torch.rand(t, n, 4, 64, 64, generator=torch.Generator().manual_seed(0))
+    actions = torch.randint(0, 3, (t, n), generator=torch.Generator().manual_seed(1))
+    adv = torch.randn(t, n, generator=torch.Generator().manual_seed(2))
+    results = []
+    for a in (adv, 10 * adv + 3):
+        torch.manual_seed(0)
+        policy = ActorCritic(EncoderConfig(hidden=16), 64, 64, 3)
+        with torch.no_grad():
+            logp, _, values, _ = policy.evaluate(x.reshape(-1, 4, 64, 64), torch.zeros(t * n, 0), torch.zeros(t * n),
+                                                 actions.reshape(-1))
+        batch = PPOBatch(x, actions, logp.view(t, n), values.view(t, n), a, values.view(t, n),
+                         torch.zeros(t, n, dtype=torch.bool), torch.zeros(t, n, 0))
+        stats = ppo_update(policy, torch.optim.SGD(policy.parameters(), lr=0.1), batch,
+                           PPOConfig(epochs=1, num_minibatches=t * n, value_coef=0.0), clip=0.2,
+                           generator=torch.Generator().manual_seed(3))
+        results.append((stats, [p.detach().clone() for p in policy.parameters()]))
+    (s1, p1), (s2, p2) = results
+    assert all(torch.allclose(a, b, atol=1e-5) for a, b in zip(p1, p2))
+    assert s1["grad_norm_policy"] == pytest.approx(s2["grad_norm_policy"], rel=1e-4)
+    assert s1["grad_norm_value"] == 0.0 and 0 <= s1["grad_clipped"] <= 1 and s1["grad_norm"] > 0
+
+
+def test_the_bonus_normaliser_restarts_its_running_return_at_episode_ends():
+    norm = RewardNormalizer(0.5, 1)
+    dones = torch.zeros(4, 1, dtype=torch.bool)
+    dones[1] = True
+    norm(torch.ones(4, 1), dones)
+    assert norm.returns.tolist() == [1.5]  # 1 after the end at step 1, then 1 + 0.5
+    kept = RewardNormalizer(0.5, 1)
+    kept(torch.ones(4, 1))
+    assert kept.returns.tolist() == [1.875]  # without ends: 1, 1.5, 1.75, 1.875
 
 
 def test_recurrent_policy_replays_the_rollout_and_resets_at_episode_starts():
@@ -121,6 +158,32 @@ def test_recurrent_policy_replays_the_rollout_and_resets_at_episode_starts():
     assert torch.allclose(torch.stack(step_logits).reshape(-1, 3), replay, atol=1e-5)
     fresh, _, _ = policy(x[3, 1:], policy.initial_hidden(1), torch.ones(1, dtype=torch.bool))
     assert torch.allclose(replay.view(5, 2, 3)[3, 1], fresh[0], atol=1e-5)
+
+
+def test_recurrent_minibatches_are_sequences_replayed_from_the_hidden_state_they_acted_from():
+    """Sequences of 4 steps start mid-rollout from the stored state: with no learning, every
+    replayed log-probability equals the acting one (ratio 1, KL 0), episode resets included."""
+    torch.manual_seed(0)
+    policy = ActorCritic(EncoderConfig(hidden=16), 64, 64, 3, recurrent=True)
+    t, n = 8, 2
+    x = torch.rand(t, n, 4, 64, 64)
+    starts = torch.zeros(t, n, dtype=torch.bool)
+    starts[0] = True
+    starts[5, 0] = True
+    hidden, h = torch.zeros(t, n, 16), policy.initial_hidden(n)
+    actions, logps = torch.zeros(t, n, dtype=torch.long), torch.zeros(t, n)
+    with torch.no_grad():
+        for step in range(t):
+            hidden[step] = h
+            a, lp, _, _, h = policy.act(x[step], h, starts[step], torch.Generator().manual_seed(step))
+            actions[step], logps[step] = a, lp
+    batch = PPOBatch(x, actions, logps, torch.zeros(t, n), torch.randn(t, n), torch.zeros(t, n), starts, hidden)
+    stats = ppo_update(policy, torch.optim.SGD(policy.parameters(), lr=0.0), batch,
+                       PPOConfig(epochs=1, num_minibatches=4, sequence_length=4), clip=0.2)
+    assert abs(stats["approx_kl"]) < 1e-7 and stats["clipfrac"] == 0.0
+    blocks = __import__("eme_nav.rl.ppo", fromlist=["_minibatches"])._minibatches(True, t, n, 4, 4, torch.Generator())
+    assert sorted(torch.cat([b.reshape(-1) for b in blocks]).tolist()) == list(range(t * n))  # every step once
+    assert all(b.shape == (4, 1) and (b[1:] - b[:-1] == n).all() for b in blocks)  # consecutive steps of one env
 
 
 def test_running_statistics_merge_like_one_pass():

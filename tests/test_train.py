@@ -16,6 +16,7 @@ import torch
 
 from eme_nav.bonus.registry import BONUSES
 from eme_nav.cli import main
+from eme_nav.errors import ConfigError
 from eme_nav.rl.ppo import PPOConfig
 from eme_nav.training.train import TrainConfig, train
 
@@ -65,11 +66,36 @@ def test_killed_run_resumes_without_loss_or_duplication(tmp_path):
                  "--seed", "3", "--checkpoint-every", "2", "--quiet", "--out", str(run), "--resume",
                  "--rollout-steps", "16", "--episode-steps", "24"]) == 0
     final = rows(run)
+    # EME's replay buffer D_tau came back from its file beside the checkpoint (2 envs x 16 steps a rollout)
+    assert int(final[saved["update"]]["bonus_replay"]) == 32 * (saved["update"] + 1)
+    assert not list(run.glob("bonus_bulky_u*.pt"))  # dropped once the run is complete
     assert [int(r["update"]) for r in final] == list(range(1, 9))
     assert [int(r["global_step"]) for r in final] == [32 * k for k in range(1, 9)]
     # rows up to the checkpoint are the original ones, kept as they were
     assert final[: saved["update"]] == logged[: saved["update"]]
     assert torch.load(run / "ckpt.pt", weights_only=False)["update"] == 8
+
+
+def test_kept_checkpoints_bonus_options_and_the_logged_diagnostics(tmp_path):
+    cfg = TrainConfig(bonus="eme", total_steps=4 * 2 * 16, keep_checkpoints=(1, 3), checkpoint_every=10,
+                      bonus_options={"updates": 3, "replay": 64}, **TINY)
+    train(cfg, tmp_path, progress=False)
+    assert sorted(p.name for p in tmp_path.glob("ckpt_u*.pt")) == ["ckpt_u00001.pt", "ckpt_u00003.pt"]
+    assert torch.load(tmp_path / "ckpt_u00003.pt", weights_only=True)["update"] == 3
+    log = rows(tmp_path)
+    assert [int(r["bonus_replay"]) for r in log] == [32, 64, 64, 64]  # capacity 64: two rollouts
+    for key in ("grad_norm", "grad_clipped", "grad_norm_policy", "grad_norm_value", "bonus_turn_vs_forward",
+                "bonus_scale_above_one", "bonus_scale_mean", "bonus_scale_max", "bonus_d_E_drift", "bonus_kl",
+                "bonus_bootstrap", "bonus_reward_gap"):
+        assert key in log[0]
+    assert float(log[0]["grad_norm_policy"]) > 0 and float(log[0]["grad_norm_value"]) > 0
+    assert TrainConfig.from_json(json.loads((tmp_path / "config.json").read_text())) == cfg
+    with pytest.raises(ConfigError, match="eme, eme-static, eme-ep only"):
+        TrainConfig(bonus="rnd", bonus_options={"updates": 3})
+    with pytest.raises(ConfigError, match="EME's options are"):
+        TrainConfig(bonus="eme", bonus_options={"update": 3})
+    with pytest.raises(ConfigError, match="updates >= 1"):
+        TrainConfig(bonus="eme", bonus_options={"updates": 0})
 
 
 def test_resume_refuses_a_different_config(tmp_path, capsys):
@@ -158,3 +184,19 @@ def test_demo_writes_its_views_plots_maps_and_summary(tmp_path, capsys):
     for agent in ("eme", "random"):
         assert 0 < summary[agent]["coverage"]["mean"] <= 1
     assert "coverage on test_000" in capsys.readouterr().out
+
+
+def test_eme_factor_compares_the_trained_houses_with_unseen_ones(tmp_path, capsys):
+    train(TrainConfig(bonus="eme", total_steps=2 * 2 * 16, **TINY), tmp_path, progress=False)
+    assert main(["eme-factor", str(tmp_path), "--unseen", "scenes/test/test_000", "--envs", "2", "--steps", "8"]) == 0
+    printed = capsys.readouterr().out
+    assert "share of factors > 1" in printed and "unseen (scenes/test/test_000)" in printed
+    result = json.loads((tmp_path / "eme_factor.json").read_text())
+    assert result["zeta_reference"] > 0 and result["trained"]["zeta_vs_trained"] == pytest.approx(1.0)
+    for side in ("trained", "unseen"):
+        d = result[side]
+        assert d["transitions"] == 16 and 0 <= d["share_above_one"] <= 1 and 1 <= d["q50"] <= d["max"] <= 30
+    rnd = tmp_path / "rnd"
+    train(TrainConfig(bonus="rnd", total_steps=2 * 16, **TINY), rnd, progress=False)
+    assert main(["eme-factor", str(rnd)]) != 0
+    assert "needs a run of eme" in capsys.readouterr().err

@@ -3,7 +3,7 @@
     python tools/zeta_contrast.py --train-rollouts 10 [--whiten] [--prior 1.0]
 
 Trains a fresh EME bonus (its reward ensemble and metric, Algorithm 1's update) on random-action
-rollouts of 8 x 128 steps in the train split, then compares zeta on the last rollout trained on,
+rollouts of 8 x 128 steps in the train split (for a trained policy, ``eme-nav eme-factor RUN``), then compares zeta on the last rollout trained on,
 on a fresh rollout in the train split and on a rollout in the test split (houses never seen).
 A novelty signal needs the test ratio well above 1. ``--whiten`` feeds the ensemble inputs
 standardised per pixel (RND's recipe); ``--prior B`` adds a fixed random copy of the ensemble
@@ -39,7 +39,7 @@ class Variant(torch.nn.Module):
         return self.ensemble(x) + (self.beta * self.prior(x) if self.beta else 0)
 
     predict = RewardEnsemble.predict
-    variance = RewardEnsemble.variance
+    zeta = RewardEnsemble.zeta
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     for batch in train[:-1]:
         bonus.update(batch)
     with torch.no_grad():
-        zeta = {name: bonus.rewards.variance(b.flat("x"), b.flat("actions"))
+        zeta = {name: bonus.rewards.zeta(b.flat("x"), b.flat("logits"))
                 for name, b in (("trained", train[-2]), ("fresh train", train[-1]), ("test", test))}
     ref = zeta["trained"].mean()
     qs = torch.tensor([0.1, 0.5, 0.9, 0.99])

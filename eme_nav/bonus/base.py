@@ -53,6 +53,14 @@ class Bonus(nn.Module):
         """Statistics of the last ``compute`` (logged as ``bonus/...``)."""
         return {}
 
+    def bulky_state(self) -> dict:
+        """State too large for every checkpoint (a replay buffer): the learner keeps it in a file
+        of its own beside the checkpoint while the run can still resume, and drops it at the end."""
+        return {}
+
+    def load_bulky_state(self, state: dict) -> None:
+        """Restore what :meth:`bulky_state` returned."""
+
 
 class NoBonus(Bonus):
     """Plain PPO: no bonus (with ``--reward coverage`` this is the extrinsic-reward baseline)."""

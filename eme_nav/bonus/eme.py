@@ -1,26 +1,36 @@
-"""EME: the Effective Metric-based Exploration bonus (the paper's Eq. 9-10 and Algorithm 1).
+"""EME: the Effective Metric-based Exploration bonus (the paper's Eq. 8-10 and Algorithm 1).
 
-``b_{t+1} = d_E(s_t, s_{t+1}) * clamp(zeta~(s_t, a_t), 1, M)`` with
+``b_{t+1} = d_E(s_t, s_{t+1}) * clamp(zeta(s_t) / zeta_ref, 1, M)`` with
 
 * ``d_E(s_i, s_j) = || phi(s_i) - phi(s_j) ||_1`` on the embeddings of the metric network
   ``phi`` (its own CNN). L1 is the bisimulation-metric choice of DBC: any norm of an embedding
   difference is a pseudo-metric (symmetric, zero on identical states, triangle inequality)
   by construction, and unlike L2 its gradient is defined when two embeddings coincide — which
   the permuted pairs of Eq. 9 produce whenever a state is paired with itself.
-* ``phi`` regressed by Eq. 9 on pairs (s_i, s_j) from permuting a minibatch:
-  ``target = sqrt(max(|r_i - r_j|^2 - zeta_i - zeta_j, 0)) + gamma * d_target(s'_i, s'_j)
+* ``phi`` regressed by Eq. 9 on pairs (s_i, s_j) from permuting a minibatch drawn from the
+  replay buffer D_tau (:mod:`eme_nav.bonus.replay`, the last rollouts):
+  ``target = sqrt(max(|r_i - r_j|^2 - zeta_i - zeta_j, 0)) + gamma * live * d_target(s'_i, s'_j)
   + gamma * KL(pi(.|s_i) || pi(.|s_j))``, the bootstrapped term from a Polyak-averaged target
-  copy of ``phi`` and the KL from the current policy, both without gradient.
-* ``zeta`` the variance of an ensemble of K reward models ``g(s, a; eta_k)`` (each its own
-  initialisation and bootstrap resample, trained by MSE to the environment reward — 0 in
-  reward-free runs, where their disagreement on unseen states is the novelty signal).
-* ``zeta~ = zeta / mean zeta`` — the scale on which zeta is clamped. Raw variance of rewards
-  in [0, 1] sits far below 1, so ``clamp(zeta, 1, M)`` would be 1 always (the public
-  release's defect, FIELD_NOTES §1). The reference is the mean zeta of the rollout being
-  scored, under the same (current) ensemble: a typical state of the rollout gets 1, states
-  the ensemble disagrees on more than usual get up to M = 30. (A running mean over earlier
-  rollouts lags the ensemble, whose zeta falls by orders of magnitude as it trains, and pins
-  the factor at 1.) zeta is computed once per rollout and reused by the metric update.
+  copy of ``phi`` (``live``: 0 when either episode terminated at that step), the KL from the
+  logits of the policy that acted (stored with the transition, so a recurrent policy's KL is
+  taken with the hidden state it acted with), both without gradient.
+* ``zeta(s) = E_{a ~ pi(.|s)} Var_k g(s, a; eta_k)`` (Eq. 8): the variance of an ensemble of K
+  reward models, averaged over the acting policy's action distribution (not the action taken:
+  with one output per action, that would give every action its own multiplier). Each model has
+  its own initialisation and its own bootstrap resample of D_tau (a Poisson(1) count per model
+  drawn when a transition is stored), trained by MSE to the environment reward — 0 in
+  reward-free runs, where their disagreement on unseen states is the novelty signal.
+* ``zeta_ref``, the scale on which zeta is clamped: the mean zeta of the rollout being scored,
+  under the same (current) ensemble. Raw variance of rewards in [0, 1] sits far below 1, so
+  ``clamp(zeta, 1, M)`` would be 1 always (the public release's defect, FIELD_NOTES §1); a
+  running mean over earlier rollouts lags the ensemble, whose zeta falls by orders of magnitude
+  as it trains, and pins the factor at 1. With the rollout's own mean a typical state gets 1 and
+  states the ensemble disagrees on k times more get min(k, M), M = 30.
+
+Per rollout (Algorithm 1, with its per-step updates gathered per rollout): score the rollout,
+store it in D_tau, then ``updates`` metric steps and ``reward_updates`` ensemble steps on
+minibatches drawn from D_tau. The update logs what the metric learns: the loss, the target's
+parts, and the drift of d_E from its initialisation on the rollout's own transitions.
 
 Ablations: ``scale="static"`` (EME-Static, factor 1) and ``scale="episodic"`` (EME-EP,
 ``1 / sqrt(N_ep(s_{t+1}))`` with the pose-keyed episodic count of :mod:`eme_nav.bonus.counts`).
@@ -36,6 +46,7 @@ from torch import nn
 
 from eme_nav.bonus.base import LearnedBonus
 from eme_nav.bonus.counts import CountConfig, EpisodicCounter
+from eme_nav.bonus.replay import RolloutReplay
 from eme_nav.errors import ConfigError
 from eme_nav.rl.encoder import Convolutions, SimpleCNN, conv_output_size
 from eme_nav.rl.hardware import adam
@@ -56,11 +67,12 @@ class EMEConfig:
         gamma: the metric's discount (the RL discount, 0.99).
         lr: Adam learning rate of the metric network and the reward models.
         target_tau: Polyak rate of the metric's target copy, per gradient step.
-        minibatch / updates: pairs per metric gradient step and metric steps per rollout
-            (Algorithm 1 line 12: "sample a mini batch").
-        reward_epochs: passes of the reward models over the whole rollout per update, in
-            ``minibatch``-sized steps (Algorithm 1 line 13 trains them on all of D_tau; one
-            bootstrap resample of the rollout per model per update).
+        replay: capacity of D_tau in transitions (16 rollouts of 8 x 128; Algorithm 1's buffer
+            grows over the whole run, which does not fit in memory at 64x64 for long runs).
+        minibatch: pairs per metric step and transitions per ensemble step.
+        updates: metric gradient steps per rollout (Algorithm 1 line 12; chosen by measurement,
+            docs/learning.md).
+        reward_updates: ensemble gradient steps per rollout (Algorithm 1 line 13).
         counts: pose discretisation for ``scale="episodic"``.
     """
 
@@ -72,9 +84,10 @@ class EMEConfig:
     gamma: float = 0.99
     lr: float = 1e-4
     target_tau: float = 0.01
+    replay: int = 16_384
     minibatch: int = 128
-    updates: int = 4
-    reward_epochs: int = 1
+    updates: int = 32
+    reward_updates: int = 8
     counts: CountConfig = CountConfig()
 
     def __post_init__(self) -> None:
@@ -82,8 +95,8 @@ class EMEConfig:
             raise ConfigError(f"EMEConfig.scale={self.scale!r}: use one of {SCALES}")
         if self.max_scale < 1:
             raise ConfigError(f"EMEConfig.max_scale={self.max_scale!r}: M must be >= 1")
-        if self.reward_epochs < 1 or self.updates < 1 or self.minibatch < 2:
-            raise ConfigError("EMEConfig needs reward_epochs >= 1, updates >= 1 and minibatch >= 2")
+        if self.reward_updates < 1 or self.updates < 1 or self.minibatch < 2 or self.replay < 1:
+            raise ConfigError("EMEConfig needs reward_updates >= 1, updates >= 1, minibatch >= 2 and replay >= 1")
         if self.ensemble < 2:
             raise ConfigError(f"EMEConfig.ensemble={self.ensemble!r}: a variance needs at least 2 models")
         if not 0 < self.target_tau <= 1:
@@ -96,8 +109,7 @@ class RewardEnsemble(nn.Module):
     All models see the same input, so their first convolutions are one dense convolution with
     K times the channels (exactly K independent first layers), the second is grouped, and the
     linear layers are batched per model; every model is initialised independently. Bootstrap
-    resampling is done by per-model sample weights (multinomial counts), so no input is
-    duplicated.
+    resampling is done by per-model sample weights (counts), so no input is duplicated.
     """
 
     def __init__(self, in_channels: int, height: int, width: int, num_actions: int, k: int, hidden: int = 64):
@@ -127,9 +139,10 @@ class RewardEnsemble(nn.Module):
         """Each model's prediction for the actions taken, (B, K)."""
         return self(x).gather(2, actions.view(-1, 1, 1).expand(-1, self.k, 1)).squeeze(-1)
 
-    def variance(self, x: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """zeta(s, a): the variance across models of the predicted reward of ``actions``, (B,)."""
-        return self.predict(x, actions).var(dim=1, unbiased=False)
+    def zeta(self, x: torch.Tensor, logits: torch.Tensor) -> torch.Tensor:
+        """Eq. 8: ``E_{a ~ softmax(logits)} Var_k g_k(s, a)``, (B,)."""
+        variance = self(x).var(dim=1, unbiased=False)  # (B, A)
+        return (torch.softmax(logits.float(), -1) * variance).sum(-1)
 
 
 def l1_distance(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -167,9 +180,11 @@ class EME(LearnedBonus):
             self.metric = nn.Sequential(SimpleCNN(in_channels, height, width, config.hidden),
                                         nn.Linear(config.hidden, config.embedding))
             self.target = copy.deepcopy(self.metric).requires_grad_(False)
+            self.initial = copy.deepcopy(self.metric).requires_grad_(False)  # d_E at initialisation, to log its drift
             self.rewards = RewardEnsemble(in_channels, height, width, num_actions, config.ensemble)
         self.optimizer = adam([*self.metric.parameters(), *self.rewards.parameters()], lr=config.lr)
         self.counter = EpisodicCounter(num_envs, config.counts)
+        self.replay = RolloutReplay(config.replay)
 
     # ----------------------------------------------------------------------------- the bonus
 
@@ -177,9 +192,9 @@ class EME(LearnedBonus):
         """d_E under the current metric network."""
         return l1_distance(self.metric(x_i), self.metric(x_j))
 
-    def zeta(self, x: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """zeta(s, a) of every row, without gradients, in chunks."""
-        return self.chunked(self.rewards.variance, x, actions)
+    def zeta(self, x: torch.Tensor, logits: torch.Tensor) -> torch.Tensor:
+        """Eq. 8's zeta of every row under the current ensemble, without gradients, in chunks."""
+        return self.chunked(self.rewards.zeta, x, logits)
 
     @torch.no_grad()
     def terms(self, batch: Transitions) -> dict[str, torch.Tensor]:
@@ -189,11 +204,13 @@ class EME(LearnedBonus):
         d = l1_distance(z, z_next).reshape(-1)
         extra: dict[str, float] = {}
         if self.config.scale == "zeta":
-            zeta = self.zeta(batch.flat("x"), batch.flat("actions"))
-            self.keep(batch, zeta=zeta)
+            if batch.logits is None:
+                raise ValueError("EME needs the rollout's policy logits (Transitions.logits) for Eq. 8's zeta")
+            zeta = self.zeta(batch.flat("x"), batch.flat("logits"))
             reference = zeta.mean()
             factor = zeta_scale(zeta, reference, self.config.max_scale)
-            extra = {"zeta_raw": reference.item(), "scale_above_one": (factor > 1).float().mean().item()}
+            extra = {"zeta_raw": reference.item(), "scale_above_one": (factor > 1).float().mean().item(),
+                     "scale_mean": factor.mean().item()}
         elif self.config.scale == "static":
             factor = torch.ones_like(d)
         else:
@@ -205,16 +222,23 @@ class EME(LearnedBonus):
 
     # ----------------------------------------------------------------------------- learning
 
-    def metric_loss(self, x: torch.Tensor, nx: torch.Tensor, a: torch.Tensor, r: torch.Tensor,
-                    logits: torch.Tensor, perm: torch.Tensor, zeta: torch.Tensor | None = None) -> torch.Tensor:
-        """Eq. 9 on the pairs (i, perm[i]) of a minibatch (``zeta`` of its rows, computed when not given)."""
+    def metric_target(self, x: torch.Tensor, nx: torch.Tensor, r: torch.Tensor, logits: torch.Tensor,
+                      terminated: torch.Tensor, perm: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Eq. 9's regression target for the pairs (i, perm[i]) and its three parts, without gradient."""
         cfg = self.config
         with torch.no_grad():
-            zeta = self.rewards.variance(x, a) if zeta is None else zeta
+            zeta = self.rewards.zeta(x, logits)
             z_target = self.target(nx)
-            target = (reward_gap(r, r[perm], zeta, zeta[perm])
-                      + cfg.gamma * l1_distance(z_target, z_target[perm])
-                      + cfg.gamma * policy_kl(logits, logits[perm]))
+            live = ~(terminated | terminated[perm])
+            parts = {
+                "reward_gap": reward_gap(r, r[perm], zeta, zeta[perm]),
+                "bootstrap": cfg.gamma * live * l1_distance(z_target, z_target[perm]),
+                "kl": cfg.gamma * policy_kl(logits, logits[perm]),
+            }
+        return {"target": parts["reward_gap"] + parts["bootstrap"] + parts["kl"], **parts}
+
+    def metric_loss(self, x: torch.Tensor, target: torch.Tensor, perm: torch.Tensor) -> torch.Tensor:
+        """Eq. 9: the squared error of ``d_E(s_i, s_perm[i])`` against its target."""
         z = self.metric(x)
         return ((l1_distance(z, z[perm]) - target) ** 2).mean()
 
@@ -227,29 +251,44 @@ class EME(LearnedBonus):
         cfg = self.config
         if batch.logits is None:
             raise ValueError("EME.update needs the rollout's policy logits (Transitions.logits) for Eq. 9's KL term")
-        x, nx, a, r = batch.flat("x"), batch.flat("next_x"), batch.flat("actions"), batch.flat("rewards")
-        logits, zeta = batch.flat("logits"), self.kept(batch, "zeta")
-        m_losses, r_losses = [], []
-        for _ in range(cfg.updates):  # Eq. 9 on sampled minibatches (the ensemble is unchanged here: zeta holds)
-            idx = self.sample(len(x), cfg.minibatch)
-            perm = self.permutation(len(idx))
-            m_loss = self.metric_loss(x[idx], nx[idx], a[idx], r[idx], logits[idx], perm,
-                                      None if zeta is None else zeta[idx])
-            self.step(m_loss)
+        boot = torch.poisson(torch.ones(batch.shape[0] * batch.shape[1], cfg.ensemble), generator=self.generator)
+        self.replay.add(batch, boot=boot.to(self.device))
+        sums: dict[str, list[torch.Tensor]] = {k: [] for k in ("metric_loss", "target", "reward_gap", "bootstrap", "kl")}
+        for _ in range(cfg.updates):  # Eq. 9 on minibatches from D_tau
+            mb = self.replay.sample(cfg.minibatch, self.generator)
+            perm = self.permutation(len(mb["x"]))
+            target = self.metric_target(mb["x"], mb["next_x"], mb["rewards"], mb["logits"], mb["terminated"], perm)
+            loss = self.metric_loss(mb["x"], target["target"], perm)
+            self.step(loss)
             with torch.no_grad():
                 for p, tp in zip(self.metric.parameters(), self.target.parameters()):
                     tp.lerp_(p, cfg.target_tau)
-            m_losses.append(m_loss.detach())
-        size = min(cfg.minibatch, len(x))
-        for _ in range(cfg.reward_epochs):  # the ensemble on all of the rollout, each model its own resample
-            draws = torch.randint(0, len(x), (cfg.ensemble, len(x)), generator=self.generator)
-            counts = torch.zeros(cfg.ensemble, len(x)).scatter_add_(1, draws, torch.ones(cfg.ensemble, len(x))).T
-            counts = counts.to(self.device)
-            order = self.permutation(len(x))
-            for k in range(0, len(x), size):
-                idx = order[k : k + size]
-                r_loss = self.reward_loss(x[idx], a[idx], r[idx], counts[idx])
-                self.step(r_loss)
-                r_losses.append(r_loss.detach())
-        m, rl = torch.stack(m_losses).mean().item(), torch.stack(r_losses).mean().item()
-        return {"metric_loss": m, "reward_loss": rl}
+            sums["metric_loss"].append(loss.detach())
+            for k in ("target", "reward_gap", "bootstrap", "kl"):
+                sums[k].append(target[k].mean())
+        r_losses = []
+        for _ in range(cfg.reward_updates):  # the ensemble on D_tau, each model on its own resample
+            mb = self.replay.sample(cfg.minibatch, self.generator)
+            r_loss = self.reward_loss(mb["x"], mb["actions"], mb["rewards"], mb["boot"])
+            self.step(r_loss)
+            r_losses.append(r_loss.detach())
+        stats = torch.stack([torch.stack(v).mean() for v in sums.values()] + [torch.stack(r_losses).mean(),
+                                                                              *self.drift(batch)]).tolist()
+        return {**dict(zip([*sums, "reward_loss", "d_E_now", "d_E_initial", "d_E_drift"], stats)), "replay": len(self.replay)}
+
+    @torch.no_grad()
+    def drift(self, batch: Transitions, rows: int = 256) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """On the first ``rows`` transitions of the rollout: the mean d_E now, at initialisation,
+        and ``mean |d_now - d_init| / mean d_init`` (0: the metric has not moved)."""
+        x, nx = batch.flat("x")[:rows], batch.flat("next_x")[:rows]
+        now = self.distance(x, nx)
+        init = l1_distance(self.initial(x), self.initial(nx))
+        return now.mean(), init.mean(), (now - init).abs().mean() / init.mean().clamp_min(1e-12)
+
+    # ----------------------------------------------------------------------------- checkpoints
+
+    def bulky_state(self) -> dict:
+        return {"replay": self.replay.state_dict()}
+
+    def load_bulky_state(self, state: dict) -> None:
+        self.replay.load_state_dict(state["replay"], self.device)

@@ -49,9 +49,12 @@ class RunningMeanStd:
 class RewardNormalizer:
     """Scale a reward stream by the running std of its discounted return (RND's recipe).
 
-    Kept by the learner, not by the bonus: every bonus gets the same normalisation. The
-    arithmetic runs on the CPU in float64 whatever device the rewards are on (it is ``T x N``
-    numbers per rollout); the result comes back on the rewards' device and dtype.
+    Kept by the learner, not by the bonus: every bonus gets the same normalisation. The running
+    return restarts at 0 after every episode end (``dones``): RND's recipe never resets it, and
+    over a run its std was then dominated by the climb from 0 at the start (std 31 for a bonus
+    of mean 1.3 after 30 rollouts) — ours, not the paper's. The arithmetic runs on the CPU in
+    float64 whatever device the rewards are on (``T x N`` numbers per rollout); the result comes
+    back on the rewards' device and dtype.
     """
 
     def __init__(self, gamma: float, num_envs: int):
@@ -59,12 +62,15 @@ class RewardNormalizer:
         self.returns = np.zeros(num_envs)
         self.stats = RunningMeanStd()
 
-    def __call__(self, rewards: torch.Tensor) -> torch.Tensor:
+    def __call__(self, rewards: torch.Tensor, dones: torch.Tensor | None = None) -> torch.Tensor:
+        """``rewards`` (T, N) divided by the running std; ``dones[t]``: an episode ended after step t."""
         r = rewards.detach().cpu().numpy().astype(np.float64)
+        ended = np.zeros(r.shape, bool) if dones is None else dones.cpu().numpy().astype(bool)
         disc = np.empty_like(r)
         for t in range(r.shape[0]):
             self.returns = self.returns * self.gamma + r[t]
             disc[t] = self.returns
+            self.returns[ended[t]] = 0.0
         self.stats.update(disc.reshape(-1))
         return rewards / float(np.sqrt(self.stats.var) + 1e-8)
 

@@ -50,15 +50,18 @@ class ActorCritic(nn.Module):
             return z, hidden
         n = hidden.shape[0]
         z = z.view(-1, n, z.shape[-1])
-        starts = episode_start.view(-1, n).to(z.device, torch.float32)
+        starts = episode_start.view(-1, n).cpu()
+        # one GRU call per stretch of steps with no episode start inside it (a step-by-step loop
+        # was 10x the CNN's own time over a 128-step rollout); the state is zeroed where one starts
+        bounds = sorted({0, *torch.nonzero(starts.any(1)).flatten().tolist(), z.shape[0]})
         out = []
         h = hidden
-        for t in range(z.shape[0]):  # reset at episode starts; T is the rollout length
-            h = h * (1.0 - starts[t]).unsqueeze(-1)
-            y, h1 = self.gru(z[t].unsqueeze(0), h.unsqueeze(0))
+        for a, b in zip(bounds[:-1], bounds[1:]):
+            h = h * (~starts[a]).to(h.device, h.dtype).unsqueeze(-1)
+            y, h1 = self.gru(z[a:b], h.unsqueeze(0))
             h = h1[0]
-            out.append(y[0])
-        return torch.stack(out).reshape(-1, z.shape[-1]), h
+            out.append(y)
+        return torch.cat(out).reshape(-1, z.shape[-1]), h
 
     def forward(self, x, hidden, episode_start):
         f, hidden = self.features(x, hidden, episode_start)

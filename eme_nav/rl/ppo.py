@@ -30,7 +30,13 @@ class PPOConfig:
         lr / eps: Adam's learning rate and epsilon (7e-5, 1e-5).
         max_grad_norm: gradient clipping (0.8).
         clip_value_loss: clip the value update like the policy's (Habitat does).
-        normalize_advantages: per-minibatch advantage normalisation.
+        sequence_length: a recurrent policy's minibatches are sequences of this many steps of
+            one env, each replayed from the hidden state it acted from (stored in the rollout);
+            with 8 envs, whole-env minibatches (habitat-baselines) could not make Table 8's 16.
+            The whole rollout when it does not divide ``num_steps``.
+        normalize_advantages: normalise the advantages over the whole batch, once per update
+            (habitat-baselines' ``use_normalized_advantage``; per 64-sample minibatch, the
+            scale would jitter from one minibatch to the next).
     """
 
     num_steps: int = 128
@@ -46,6 +52,7 @@ class PPOConfig:
     eps: float = 1e-5
     max_grad_norm: float = 0.8
     clip_value_loss: bool = True
+    sequence_length: int = 16
     normalize_advantages: bool = True
 
     def __post_init__(self) -> None:
@@ -54,6 +61,7 @@ class PPOConfig:
             "clip": self.clip > 0, "epochs": self.epochs >= 1, "num_minibatches": self.num_minibatches >= 1,
             "lr": self.lr > 0, "eps": self.eps > 0, "max_grad_norm": self.max_grad_norm > 0,
             "value_coef": self.value_coef >= 0, "entropy_coef": self.entropy_coef >= 0,
+            "sequence_length": self.sequence_length >= 1,
         }
         for name, ok in checks.items():
             if not ok:
@@ -95,35 +103,43 @@ class PPOBatch:
     advantages: torch.Tensor
     returns: torch.Tensor
     episode_start: torch.Tensor
-    hidden0: torch.Tensor
+    hidden: torch.Tensor  # (T, N, h): the recurrent state each step acted from ((T, N, 0) without a GRU)
 
 
 def ppo_update(policy: ActorCritic, optimizer: torch.optim.Optimizer, batch: PPOBatch, config: PPOConfig, clip: float,
                generator: torch.Generator | None = None) -> dict[str, float]:
-    """``config.epochs`` passes of clipped PPO over ``batch``; returns CleanRL's diagnostics.
+    """``config.epochs`` passes of clipped PPO over ``batch``; returns CleanRL's diagnostics, the
+    gradient norm before clipping (mean over minibatches) and the share clipped, and on the
+    first minibatch the norms of the actor's and the critic's gradients apart (they share the
+    encoder and one clip, so their ratio decides how much of each step the policy gets).
 
-    Recurrent policies are split into minibatches of whole environments (time order kept);
-    feed-forward ones into random minibatches of steps.
+    Recurrent policies are split into minibatches of ``sequence_length``-step sequences of one
+    env (time order kept inside each), replayed from their stored hidden states; feed-forward
+    ones into random minibatches of steps.
     """
     t, n = batch.actions.shape
     device = batch.x.device
-    stats: dict[str, list[torch.Tensor]] = {k: [] for k in ("policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac")}
+    stats: dict[str, list[torch.Tensor]] = {
+        k: [] for k in ("policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac", "grad_norm", "grad_clipped")}
     no_hidden = torch.zeros(0, 0, device=device)
-    for _ in range(config.epochs):
-        for mb in _minibatches(policy.recurrent, t, n, config.num_minibatches, generator):
-            mb = mb.to(device)
+    advantages = batch.advantages
+    if config.normalize_advantages and advantages.numel() > 1:
+        advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+    params = [p for p in policy.parameters() if p.requires_grad]
+    parts: dict[str, float] = {}
+    flat_x = batch.x.reshape(-1, *batch.x.shape[2:])
+    length = config.sequence_length if t % config.sequence_length == 0 else t
+    for epoch in range(config.epochs):
+        for k, mb in enumerate(_minibatches(policy.recurrent, t, n, length, config.num_minibatches, generator)):
+            mb = mb.to(device)  # flat step indices t * n + env, time-major for sequences
+            sel = lambda a: a.reshape(-1)[mb.reshape(-1)]  # noqa: E731
             if policy.recurrent:
-                envs = mb
-                x = batch.x[:, envs].reshape(-1, *batch.x.shape[2:])
-                sel = lambda a: a[:, envs].reshape(-1)  # noqa: E731
-                logp, entropy, value, _ = policy.evaluate(x, batch.hidden0[envs], sel(batch.episode_start), sel(batch.actions))
+                hidden = batch.hidden.reshape(t * n, -1)[mb[0]]  # each sequence's first step
+                logp, entropy, value, _ = policy.evaluate(flat_x[mb.reshape(-1)], hidden, sel(batch.episode_start),
+                                                          sel(batch.actions))
             else:
-                flat_x = batch.x.reshape(-1, *batch.x.shape[2:])
-                sel = lambda a: a.reshape(-1)[mb]  # noqa: E731
                 logp, entropy, value, _ = policy.evaluate(flat_x[mb], no_hidden, sel(batch.episode_start), sel(batch.actions))
-            old_logp, adv, ret, old_v = sel(batch.logprobs), sel(batch.advantages), sel(batch.returns), sel(batch.values)
-            if config.normalize_advantages and adv.numel() > 1:
-                adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+            old_logp, adv, ret, old_v = sel(batch.logprobs), sel(advantages), sel(batch.returns), sel(batch.values)
             logratio = logp - old_logp
             ratio = logratio.exp()
             policy_loss = torch.max(-adv * ratio, -adv * ratio.clamp(1 - clip, 1 + clip)).mean()
@@ -132,10 +148,14 @@ def ppo_update(policy: ActorCritic, optimizer: torch.optim.Optimizer, batch: PPO
                 value_loss = 0.5 * torch.max((value - ret) ** 2, (v_clipped - ret) ** 2).mean()
             else:
                 value_loss = 0.5 * ((value - ret) ** 2).mean()
-            loss = policy_loss + config.value_coef * value_loss - config.entropy_coef * entropy.mean()
+            actor_loss = policy_loss - config.entropy_coef * entropy.mean()
+            loss = actor_loss + config.value_coef * value_loss
+            if epoch == 0 and k == 0:  # what each loss asks of the shared parameters, before the clip
+                parts = {"grad_norm_policy": _grad_norm(actor_loss, params),
+                         "grad_norm_value": _grad_norm(config.value_coef * value_loss, params)}
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
-            nn.utils.clip_grad_norm_(policy.parameters(), config.max_grad_norm)
+            norm = nn.utils.clip_grad_norm_(params, config.max_grad_norm)
             optimizer.step()
             with torch.no_grad():
                 stats["policy_loss"].append(policy_loss.detach())
@@ -143,11 +163,19 @@ def ppo_update(policy: ActorCritic, optimizer: torch.optim.Optimizer, batch: PPO
                 stats["entropy"].append(entropy.mean())
                 stats["approx_kl"].append(((ratio - 1) - logratio).mean())
                 stats["clipfrac"].append(((ratio - 1.0).abs() > clip).float().mean())
+                stats["grad_norm"].append(norm.detach())
+                stats["grad_clipped"].append((norm > config.max_grad_norm).float())
     means = torch.stack([torch.stack(v).mean() for v in stats.values()]).tolist()  # one read-back
-    out = dict(zip(stats, means))
+    out = {**dict(zip(stats, means)), **parts}
     out["explained_variance"] = explained_variance(batch.values, batch.returns)
     out["clip"] = clip
     return out
+
+
+def _grad_norm(loss: torch.Tensor, params: list[nn.Parameter]) -> float:
+    """The L2 norm of ``d loss / d params`` (keeping the graph for the real backward pass)."""
+    grads = torch.autograd.grad(loss, params, retain_graph=True, allow_unused=True)
+    return torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in grads if g is not None])).item()
 
 
 def explained_variance(pred: torch.Tensor, target: torch.Tensor) -> float:
@@ -155,9 +183,13 @@ def explained_variance(pred: torch.Tensor, target: torch.Tensor) -> float:
     return float("nan") if var == 0 else 1.0 - (target - pred).var().item() / var
 
 
-def _minibatches(recurrent: bool, t: int, n: int, k: int, generator: torch.Generator | None):
-    if recurrent:
-        perm = torch.randperm(n, generator=generator)
-        return [c for c in torch.chunk(perm, min(k, n)) if c.numel()]
-    perm = torch.randperm(t * n, generator=generator)
-    return [c for c in torch.chunk(perm, min(k, t * n)) if c.numel()]
+def _minibatches(recurrent: bool, t: int, n: int, length: int, k: int, generator: torch.Generator | None):
+    """Flat step indices (``step * n + env``) of each minibatch: for a recurrent policy a
+    ``(length, sequences)`` block, one column per sequence of consecutive steps of one env."""
+    if not recurrent:
+        perm = torch.randperm(t * n, generator=generator)
+        return [c for c in torch.chunk(perm, min(k, t * n)) if c.numel()]
+    starts = torch.arange(0, t, length)[:, None] * n + torch.arange(n)  # (chunks, envs): first step of each sequence
+    perm = starts.reshape(-1)[torch.randperm(starts.numel(), generator=generator)]
+    offsets = torch.arange(length)[:, None] * n
+    return [offsets + c for c in torch.chunk(perm, min(k, perm.numel())) if c.numel()]

@@ -27,6 +27,8 @@ class Transitions:
         episode_start: ``s_t`` is the first state of its episode.
         poses / next_poses: ``(x, y, z, yaw°)`` of ``s_t`` / ``s_{t+1}``, for episodic counts (CPU).
         logits: the acting policy's action logits at ``s_t`` (T, N, A), where they were kept.
+        terminated: the episode ended after step ``t`` in a terminal state (not by the time
+            limit), where known; a bootstrapped target stops there.
     """
 
     x: torch.Tensor
@@ -38,6 +40,7 @@ class Transitions:
     poses: torch.Tensor
     next_poses: torch.Tensor
     logits: torch.Tensor | None = None
+    terminated: torch.Tensor | None = None
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -87,7 +90,7 @@ class RolloutStorage:
         self.poses = torch.zeros(t, n, 4)
         self.next_poses = torch.zeros(t, n, 4)
         self.bootstrap = torch.zeros(t, n)  # V(terminal observation) where an episode was truncated
-        self.hidden0 = torch.zeros(n, hidden_size, device=self.device)
+        self.hidden = torch.zeros(t, n, hidden_size, device=self.device)  # the recurrent state step t acted from
         self.last_value = torch.zeros(n)
 
     @property
@@ -103,4 +106,5 @@ class RolloutStorage:
             x=self.x, next_x=self.next_x, actions=self.on_device("actions"), rewards=self.on_device("rewards"),
             dones=self.dones.to(self.device), episode_start=self.on_device("episode_start"),
             poses=self.poses, next_poses=self.next_poses, logits=self.on_device("logits"),
+            terminated=self.on_device("terminated"),
         )

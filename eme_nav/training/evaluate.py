@@ -79,7 +79,7 @@ class PolicyAgent:
     @torch.no_grad()
     def act(self, obs: dict[str, np.ndarray], info: dict) -> np.ndarray:
         x = decode_observations(pack_observations(obs, self._encoder).to(self.device), self._encoder)
-        action, _, _, _, self._hidden = self.policy.act(x, self._hidden, self._start, self._generator)
+        action, _, _, self.last_logits, self._hidden = self.policy.act(x, self._hidden, self._start, self._generator)
         self._start = torch.zeros_like(self._start)
         return action.numpy()
 

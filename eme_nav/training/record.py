@@ -115,14 +115,16 @@ class Recording:
             self._streams[scene] = _Stream(rec, tmp, path)
         return self._streams[scene]
 
-    def observer(self, label: str, bonus: Bonus | None = None, encoder: EncoderConfig | None = None) -> "RerunObserver":
-        """An observer logging one method under ``label`` (letters, digits, ``-``, ``_``; unique)."""
+    def observer(self, label: str, bonus: Bonus | None = None, encoder: EncoderConfig | None = None,
+                 agent: PolicyAgent | None = None) -> "RerunObserver":
+        """An observer logging one method under ``label`` (letters, digits, ``-``, ``_``; unique);
+        with a ``bonus``, ``agent`` is the policy whose action distribution it needs (EME's ζ)."""
         if not re.fullmatch(r"[A-Za-z0-9_-]+", label):
             raise ConfigError(f"--label {label!r}: use letters, digits, '-' and '_' only (it becomes an entity path)")
         if label in self._labels:
             raise ConfigError(f"--label {label!r} is used twice: give each method its own --label")
         self._labels.add(label)
-        return RerunObserver(self, label, bonus, encoder)
+        return RerunObserver(self, label, bonus, encoder, agent)
 
     def close(self) -> list[Path]:
         """Send each file's blueprint, finish writing and move it into place; returns the paths."""
@@ -144,8 +146,9 @@ class Recording:
 class RerunObserver:
     """Logs one method's episodes of a scene (the agents of one vector env) step by step."""
 
-    def __init__(self, recording: Recording, label: str, bonus: Bonus | None, encoder: EncoderConfig | None):
-        self.recording, self.label, self.bonus, self.encoder = recording, label, bonus, encoder
+    def __init__(self, recording: Recording, label: str, bonus: Bonus | None, encoder: EncoderConfig | None,
+                 agent: PolicyAgent | None = None):
+        self.recording, self.label, self.bonus, self.encoder, self.agent = recording, label, bonus, encoder, agent
         self.config = recording.config
 
     def begin(self, scene: Path, env: ExploreVectorEnv, obs: dict[str, np.ndarray], info: dict) -> None:
@@ -170,7 +173,7 @@ class RerunObserver:
         self.s.runs += self.runs
         self.collisions: list[list[np.ndarray]] = [[] for _ in self.runs]
         self.t = 0
-        self.x, self.poses, self.actions = [], [], []  # the bonus's inputs (packed uint8: 500 steps stay small)
+        self.x, self.poses, self.actions, self.logits = [], [], [], []  # the bonus's inputs (uint8: small)
         self._keep(obs)
         self._log(env, info)
 
@@ -186,6 +189,8 @@ class RerunObserver:
         self.poses.append(obs["pose"])
         if actions is not None:
             self.actions.append(np.asarray(actions))
+            if self.agent is not None:  # the distribution those actions were drawn from
+                self.logits.append(self.agent.last_logits)
 
     def _log(self, env: ExploreVectorEnv, info: dict) -> None:
         cfg, rec, t = self.config, self.s.rec, self.t
@@ -223,6 +228,7 @@ class RerunObserver:
         x = decode_observations(packed.to(device), self.encoder).view(*packed.shape[:2], -1, *packed.shape[2:4])
         poses = torch.as_tensor(np.stack(self.poses))
         actions = torch.as_tensor(np.stack(self.actions), dtype=torch.long, device=device)
+        logits = torch.stack(self.logits).to(device) if self.logits else None
         steps = np.arange(1, len(actions) + 1)  # b_{t+1} belongs to the step that reached s_{t+1}
         rec = self.s.rec
         for i, run in enumerate(self.runs):
@@ -233,6 +239,8 @@ class RerunObserver:
                 dones=torch.as_tensor(np.arange(T) == T - 1, device=device).unsqueeze(1),
                 episode_start=torch.as_tensor(np.arange(T) == 0, device=device).unsqueeze(1),
                 poses=poses[:-1, i : i + 1], next_poses=poses[1:, i : i + 1],
+                logits=None if logits is None else logits[:, i : i + 1],
+                terminated=torch.zeros(T, 1, dtype=torch.bool, device=device),
             )
             color = self.colors[i]
             for name, values in self.bonus.terms(batch).items():
@@ -242,7 +250,7 @@ class RerunObserver:
                 rl.series_name(rec, f"plots/{plot}/{run}", run, color)
                 rec.send_columns(f"plots/{plot}/{run}", indexes=[rr.TimeColumn(TIMELINE, sequence=steps)],
                                  columns=rr.Scalars.columns(scalars=values[:, 0].double().cpu().numpy()))
-        self.x, self.poses, self.actions = [], [], []
+        self.x, self.poses, self.actions, self.logits = [], [], [], []
 
 
 def record(methods: list[tuple[str, str]], scene: str | Path, episodes: int, seed: int, out: str | Path,
@@ -274,7 +282,7 @@ def record(methods: list[tuple[str, str]], scene: str | Path, episodes: int, see
             else:  # reference agents act on any resolution: run them at the recorded one (no second cast)
                 camera = replace(env_config.sim.camera, width=config.resolution, height=config.resolution)
                 env_config = replace(env_config, sim=replace(env_config.sim, camera=camera))
-            observer = recording.observer(label, bonus, encoder)
+            observer = recording.observer(label, bonus, encoder, agent if bonus is not None else None)
             result = evaluate(agent, paths[0], episodes, seed, env_config, progress=progress, episode_steps=steps,
                               observer=observer)
             summary["methods"][label] = result["overall"]

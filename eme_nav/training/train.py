@@ -24,7 +24,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from eme_nav.bonus.registry import BONUSES, BonusSpec, default_coef, make_bonus
+from eme_nav.bonus.registry import BONUSES, BonusSpec, check_bonus_options, default_coef, make_bonus
 from eme_nav.env.core import EnvConfig
 from eme_nav.env.vector import ExploreVectorEnv
 from eme_nav.errors import ConfigError
@@ -35,6 +35,7 @@ from eme_nav.rl.normalize import RewardNormalizer
 from eme_nav.rl.policy import ActorCritic
 from eme_nav.rl.ppo import PPOBatch, PPOConfig, compute_gae, ppo_update
 from eme_nav.rl.storage import RolloutStorage
+from eme_nav.sim.agent import ACTIONS
 from eme_nav.sim.simulator import SimConfig
 
 CHECKPOINT = "ckpt.pt"
@@ -58,11 +59,15 @@ class TrainConfig:
             default (:func:`eme_nav.bonus.registry.default_coef`).
         normalize_bonus: divide the bonus by the running std of its discounted return.
         max_scale: EME's M.
+        bonus_options: settings of EME's :class:`~eme_nav.bonus.eme.EMEConfig` (e.g.
+            ``{"updates": 64, "replay": 8192}``), for EME and its ablations only.
         episode_steps: episode length (Habitat's 500).
         noisy_tv: put the Noisy-TV screen (:mod:`eme_nav.sim.noisy_tv`) in every training scene,
             so that a bonus which rewards unpredictable pixels meets its trap while it learns.
             Evaluation decides for itself whether the screen is on.
         checkpoint_every: updates between checkpoints (one is always written at the end).
+        keep_checkpoints: updates after which a copy of the checkpoint is kept as
+            ``ckpt_u{update:05d}.pt`` besides the rolling ``ckpt.pt`` (learning curves evaluate them).
         preload_scenes: load every training scene before the first rollout (no stalls later;
             turn off for splits too large to hold in memory at once).
         ppo: PPO settings (the paper's Habitat table by default).
@@ -80,9 +85,11 @@ class TrainConfig:
     bonus_coef: float | None = None
     normalize_bonus: bool = True
     max_scale: float = 30.0
+    bonus_options: dict = field(default_factory=dict)
     episode_steps: int = 500
     noisy_tv: bool = False
     checkpoint_every: int = 10
+    keep_checkpoints: tuple[int, ...] = ()
     preload_scenes: bool = True
     ppo: PPOConfig = field(default_factory=PPOConfig)
 
@@ -95,6 +102,8 @@ class TrainConfig:
             )
         if self.num_envs < 1 or self.checkpoint_every < 1:
             raise ConfigError("num_envs and checkpoint_every must be >= 1")
+        if self.bonus_options:
+            check_bonus_options(self.bonus, self.bonus_options)
 
     @property
     def coef(self) -> float:
@@ -105,7 +114,8 @@ class TrainConfig:
         """What this run's bonus is built from (``num_envs`` defaults to the run's)."""
         res = self.resolution
         return BonusSpec(self.encoder_config().channels, res, res, num_actions,
-                         self.num_envs if num_envs is None else num_envs, seed=self.seed + 1, max_scale=self.max_scale)
+                         self.num_envs if num_envs is None else num_envs, seed=self.seed + 1, max_scale=self.max_scale,
+                         options=tuple(sorted(self.bonus_options.items())))
 
     @property
     def num_updates(self) -> int:
@@ -125,6 +135,7 @@ class TrainConfig:
     def from_json(cls, data: dict) -> "TrainConfig":
         data = dict(data)
         data["ppo"] = PPOConfig(**data.get("ppo", {}))
+        data["keep_checkpoints"] = tuple(data.get("keep_checkpoints", ()))
         known = {f.name for f in fields(cls)}
         return cls(**{k: v for k, v in data.items() if k in known})
 
@@ -134,6 +145,27 @@ def build_policy(config: TrainConfig, num_actions: int) -> ActorCritic:
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(config.seed)
         return ActorCritic(config.encoder_config(), config.resolution, config.resolution, num_actions, config.recurrent)
+
+
+def kept_checkpoint(out: Path, update: int) -> Path:
+    """Where the copy of the checkpoint after ``update`` updates is kept (``TrainConfig.keep_checkpoints``)."""
+    return Path(out) / f"ckpt_u{update:05d}.pt"
+
+
+def bulky_checkpoint(out: Path, update: int) -> Path:
+    """Where the bonus's bulky state (:meth:`Bonus.bulky_state`, a replay buffer) after ``update`` is kept."""
+    return Path(out) / f"bonus_bulky_u{update:05d}.pt"
+
+
+def turn_vs_forward(bonus: torch.Tensor, actions: torch.Tensor) -> float:
+    """The mean raw bonus of turns over that of forward moves (nan when either is missing): what a
+    bonus pays for spinning on the spot against walking."""
+    b, a = bonus.reshape(-1).float().cpu(), actions.reshape(-1).cpu()
+    turn = (a == ACTIONS["turn_left"]) | (a == ACTIONS["turn_right"])
+    forward = a == ACTIONS["move_forward"]
+    if not turn.any() or not forward.any() or b[forward].mean() == 0:
+        return float("nan")
+    return (b[turn].mean() / b[forward].mean()).item()
 
 
 def load_checkpoint(path: Path) -> dict:
@@ -255,13 +287,13 @@ class Rollout:
         ``storage.next_x[t]`` is the true next observation: at an episode end, the vector env's
         ``final_obs``; truncated episodes also get ``storage.bootstrap[t] = V(final obs)``.
         """
-        storage.hidden0 = self.hidden.clone()
         storage.bootstrap.zero_()
         finished: list[tuple[float, float]] = []
         info: dict = {}
         clock = time.perf_counter
         for t in range(storage.num_steps):
             start = clock()
+            storage.hidden[t] = self.hidden
             with torch.no_grad():
                 action, logp, value, logits, self.hidden = policy.act(self.x, self.hidden, self.episode_start, generator)
             acted = clock()
@@ -338,6 +370,11 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
         normalizer.load_state_dict(state["normalizer"])
         generator.set_state(state["generator"])
         start_update, global_step = state["update"], state["global_step"]
+        bulky = bulky_checkpoint(out, start_update)
+        if bulky.exists():
+            bonus.load_bulky_state(load_checkpoint(bulky))
+        elif bonus.bulky_state() and start_update < config.num_updates:
+            tqdm.write(f"resume: {bulky} is missing; the bonus's replay buffer starts empty again")
     log = MetricsLog(out, start_update if state is not None else None)
 
     storage = RolloutStorage(ppo.num_steps, config.num_envs, (enc.channels, res, res), num_actions, policy.hidden_size,
@@ -358,12 +395,13 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
             t_bonus = time.perf_counter()
             transitions = storage.transitions()
             raw_bonus = bonus.compute(transitions)
-            scaled = normalizer(raw_bonus) if config.normalize_bonus and config.bonus != "none" else raw_bonus
+            scaled = (normalizer(raw_bonus, storage.dones) if config.normalize_bonus and config.bonus != "none"
+                      else raw_bonus)
             advantages, returns = advantages_and_returns(storage, config.coef * scaled, last_value, ppo)
             synchronize(device)
             t_ppo = time.perf_counter()
             batch = PPOBatch(storage.x, transitions.actions, storage.on_device("logprobs"), storage.on_device("values"),
-                             advantages, returns, transitions.episode_start, storage.hidden0)
+                             advantages, returns, transitions.episode_start, storage.hidden)
             stats = ppo_update(policy, optimizer, batch, ppo, ppo.clip_at(update / config.num_updates), generator)
             synchronize(device)
             t_update = time.perf_counter()
@@ -383,6 +421,7 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
             "coverage_now": round(float(np.mean(info["coverage"])), 4),
             "extrinsic_reward_mean": round(storage.rewards.mean().item(), 6),  # 0 in reward-free runs
             "bonus_raw_mean": round(raw_bonus.mean().item(), 6),
+            "bonus_turn_vs_forward": round(turn_vs_forward(raw_bonus, transitions.actions), 4),
             "bonus_reward_mean": round((config.coef * scaled).mean().item(), 6),
             **{f"bonus_{k}": round(v, 6) for k, v in bonus.stats().items()},
             **{f"bonus_{k}": round(v, 6) for k, v in bonus_metrics.items()},
@@ -393,13 +432,24 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
         }
         log.log(row)
         bar.set_postfix(sps=f"{sps:.0f}", cov=f"{row['coverage_now']:.2f}")
-        if (update + 1) % config.checkpoint_every == 0 or update + 1 == config.num_updates:
-            save_atomic({
+        keep = update + 1 in config.keep_checkpoints
+        if (update + 1) % config.checkpoint_every == 0 or update + 1 == config.num_updates or keep:
+            checkpoint = {
                 "policy": policy.state_dict(), "optimizer": optimizer.state_dict(), "bonus": bonus.state_dict(),
                 "normalizer": normalizer.state_dict(), "generator": generator.get_state(),
                 "update": update + 1, "global_step": global_step, "config": config.to_json(),
                 "num_actions": num_actions,
-            }, ckpt_path)
+            }
+            last = update + 1 == config.num_updates
+            bulky = {} if last else bonus.bulky_state()
+            if bulky:  # first, so a checkpoint never lacks the bulky state it names
+                save_atomic(bulky, bulky_checkpoint(out, update + 1))
+            save_atomic(checkpoint, ckpt_path)
+            for stale in out.glob("bonus_bulky_u*.pt"):
+                if last or stale != bulky_checkpoint(out, update + 1):
+                    stale.unlink()
+            if keep:
+                save_atomic(checkpoint, kept_checkpoint(out, update + 1))
     bar.close()
     log.close()
     return ckpt_path

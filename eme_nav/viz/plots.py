@@ -1,4 +1,5 @@
-"""Plots people look at: coverage over an episode, coverage over training (matplotlib, PNG)."""
+"""Plots people look at: coverage over an episode, coverage over training, estimates with their
+confidence intervals (matplotlib, PNG)."""
 
 from __future__ import annotations
 
@@ -45,6 +46,55 @@ def plot_bars(values: dict[str, tuple[float, float]], out: str | Path, ylabel: s
     ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.grid(axis="y", alpha=0.3)
+    return _save(fig, out)
+
+
+Interval = tuple[float, float, float]  # a point estimate, the low and high ends of its interval
+
+
+def plot_intervals(series: dict[str, dict[str, Interval]], out: str | Path, ylabel: str, title: str,
+                   reference: float | None = None) -> Path:
+    """Point estimates with their confidence intervals as whiskers: one column per label (in
+    first-seen order), the series side by side within it. ``reference`` draws a dashed line
+    (0.5 for a probability of improvement: no better, no worse)."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    labels = list(dict.fromkeys(label for values in series.values() for label in values))
+    fig, ax = plt.subplots(figsize=(max(6.4, 0.6 * len(labels) + 2), 4.0), dpi=110)
+    width = 0.6 / len(series)
+    for k, (name, values) in enumerate(series.items()):
+        xs = np.array([labels.index(label) for label in values]) + (k - (len(series) - 1) / 2) * width
+        point, low, high = np.array(list(values.values()), float).reshape(-1, 3).T
+        ax.errorbar(xs, point, yerr=np.maximum(0, [point - low, high - point]), fmt="o", capsize=3, label=name)
+    if reference is not None:
+        ax.axhline(reference, color="gray", ls="--", lw=1, label=f"{reference:g}")
+    ax.set_xticks(range(len(labels)), labels, rotation=20, ha="right")
+    ax.set_xlim(-0.6, len(labels) - 0.4)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend()
+    return _save(fig, out)
+
+
+def plot_interval_curves(curves: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]], out: str | Path,
+                         xlabel: str, ylabel: str, title: str, flat: dict[str, Interval] | None = None) -> Path:
+    """One line per label, ``(x, point, low, high)``, its interval shaded; ``flat`` labels (agents
+    that do not learn) are dashed horizontal lines with their interval as a band."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=110)
+    for k, (label, (xs, point, low, high)) in enumerate(curves.items()):
+        ax.plot(xs, point, marker="o", ms=3, lw=1.8, color=f"C{k}", label=label)
+        ax.fill_between(xs, low, high, color=f"C{k}", alpha=0.2, lw=0)
+    for k, (label, (point, low, high)) in enumerate((flat or {}).items(), len(curves)):
+        ax.axhline(point, color=f"C{k}", ls="--", lw=1.4, label=label)
+        ax.axhspan(low, high, color=f"C{k}", alpha=0.12, lw=0)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend()
     return _save(fig, out)
 
 
