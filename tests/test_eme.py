@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from eme_nav.bonus.counts import CountConfig, EpisodicCounter, pose_keys
-from eme_nav.bonus.eme import EME, EMEConfig, policy_kl, reward_gap, zeta_scale
+from eme_nav.bonus.eme import EME, EMEConfig, policy_kl, reward_gap, steps_for, zeta_scale
 from eme_nav.bonus.replay import RolloutReplay
 from eme_nav.errors import ConfigError
 from eme_nav.render.camera import CameraConfig
@@ -189,7 +189,7 @@ def test_zeta_is_the_expectation_over_the_policy_not_the_action_taken(seen):
 def test_the_update_draws_from_a_replay_of_past_rollouts_and_trains_the_metric(seen):
     """Algorithm 1: D_tau keeps past rollouts (up to its capacity); the metric moves away from
     its initialisation under training, and the drift is what the update reports."""
-    bonus = eme(replay=64, updates=20, lr=1e-3)  # 64 transitions: two rollouts of 16 x 2
+    bonus = eme(replay=64, updates=640, lr=1e-3)  # 64 transitions: two rollouts of 16 x 2; 20 steps for 32 new ones
     first, second, third = (_rollout(seen[k:]).transitions() for k in (0, 40, 80))
     m1 = bonus.update(first)
     assert len(bonus.replay) == 32 and m1["d_E_drift"] > 0
@@ -217,6 +217,10 @@ def test_replay_returns_each_transition_with_its_true_successor(seen):
         assert torch.allclose(mb["x"][i], x[tag], atol=2e-3) and torch.allclose(mb["next_x"][i], nx[tag], atol=2e-3)
         assert mb["terminated"][i] == batch.flat("terminated")[tag]
     assert mb["x"].is_contiguous(memory_format=torch.channels_last)
+
+
+def test_gradient_steps_scale_with_the_rollout_size():
+    assert steps_for(32, 1024) == 32 and steps_for(32, 2048) == 64 and steps_for(32, 32) == 1 and steps_for(8, 16) == 1
 
 
 def test_the_bootstrapped_term_stops_at_termination(seen):

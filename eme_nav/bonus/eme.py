@@ -28,8 +28,8 @@
   states the ensemble disagrees on k times more get min(k, M), M = 30.
 
 Per rollout (Algorithm 1, with its per-step updates gathered per rollout): score the rollout,
-store it in D_tau, then ``updates`` metric steps and ``reward_updates`` ensemble steps on
-minibatches drawn from D_tau. The update logs what the metric learns: the loss, the target's
+store it in D_tau, then ``updates`` metric steps and ``reward_updates`` ensemble steps per 1,024
+new transitions on minibatches drawn from D_tau. The update logs what the metric learns: the loss, the target's
 parts, and the drift of d_E from its initialisation on the rollout's own transitions.
 
 Ablations: ``scale="static"`` (EME-Static, factor 1) and ``scale="episodic"`` (EME-EP,
@@ -53,6 +53,7 @@ from eme_nav.rl.hardware import adam
 from eme_nav.rl.storage import Transitions
 
 SCALES = ("zeta", "static", "episodic")
+PER_TRANSITIONS = 1024  # EMEConfig.updates and reward_updates count steps per this many new transitions
 
 
 @dataclass(frozen=True)
@@ -70,9 +71,10 @@ class EMEConfig:
         replay: capacity of D_tau in transitions (16 rollouts of 8 x 128; Algorithm 1's buffer
             grows over the whole run, which does not fit in memory at 64x64 for long runs).
         minibatch: pairs per metric step and transitions per ensemble step.
-        updates: metric gradient steps per rollout (Algorithm 1 line 12; chosen by measurement,
-            docs/learning.md).
-        reward_updates: ensemble gradient steps per rollout (Algorithm 1 line 13).
+        updates: metric gradient steps per 1,024 new transitions, i.e. per rollout of 8 x 128
+            (Algorithm 1 line 12; chosen by measurement, docs/learning.md). A rollout of another
+            size gets proportionally many (at least one), so the sample reuse stays the same.
+        reward_updates: ensemble gradient steps per 1,024 new transitions (Algorithm 1 line 13).
         counts: pose discretisation for ``scale="episodic"``.
     """
 
@@ -160,6 +162,11 @@ def reward_gap(r_i: torch.Tensor, r_j: torch.Tensor, zeta_i: torch.Tensor, zeta_
     """Proposition 3: ``sqrt(max(|r_i - r_j|^2 - zeta_i - zeta_j, 0))``, the variance-corrected
     estimate of ``|E r_i - E r_j|`` (the argument can go negative: clamped at 0)."""
     return torch.clamp((r_i - r_j) ** 2 - zeta_i - zeta_j, min=0.0).sqrt()
+
+
+def steps_for(per_1024: int, transitions: int) -> int:
+    """Gradient steps for ``transitions`` new transitions at ``per_1024`` steps per 1,024 (at least 1)."""
+    return max(1, round(per_1024 * transitions / PER_TRANSITIONS))
 
 
 def zeta_scale(zeta: torch.Tensor, reference: torch.Tensor | float, max_scale: float) -> torch.Tensor:
@@ -254,7 +261,8 @@ class EME(LearnedBonus):
         boot = torch.poisson(torch.ones(batch.shape[0] * batch.shape[1], cfg.ensemble), generator=self.generator)
         self.replay.add(batch, boot=boot.to(self.device))
         sums: dict[str, list[torch.Tensor]] = {k: [] for k in ("metric_loss", "target", "reward_gap", "bootstrap", "kl")}
-        for _ in range(cfg.updates):  # Eq. 9 on minibatches from D_tau
+        new = batch.shape[0] * batch.shape[1]
+        for _ in range(steps_for(cfg.updates, new)):  # Eq. 9 on minibatches from D_tau
             mb = self.replay.sample(cfg.minibatch, self.generator)
             perm = self.permutation(len(mb["x"]))
             target = self.metric_target(mb["x"], mb["next_x"], mb["rewards"], mb["logits"], mb["terminated"], perm)
@@ -267,7 +275,7 @@ class EME(LearnedBonus):
             for k in ("target", "reward_gap", "bootstrap", "kl"):
                 sums[k].append(target[k].mean())
         r_losses = []
-        for _ in range(cfg.reward_updates):  # the ensemble on D_tau, each model on its own resample
+        for _ in range(steps_for(cfg.reward_updates, new)):  # the ensemble on D_tau, each model on its own resample
             mb = self.replay.sample(cfg.minibatch, self.generator)
             r_loss = self.reward_loss(mb["x"], mb["actions"], mb["rewards"], mb["boot"])
             self.step(r_loss)
