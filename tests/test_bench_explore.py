@@ -35,12 +35,16 @@ def test_every_method_trains_and_evaluates_clean_and_noisy(bench):
         if method in BONUSES:
             assert row["kind"] == "learned" and row["run_sps"]["mean"] > 0
             assert len(row["curve"]["steps"]) == len(row["curve"]["mean"])
+            size = row["update_size"]  # the fairness check: every method's gradient norms
+            assert size["grad_norm_policy"]["mean"] > 0 and size["grad_norm_value"]["mean"] > 0
+            assert size["value_over_policy"]["mean"] > 0 and 0 <= size["grad_clipped"]["mean"] <= 1
     for name in ("summary.json", "summary.md", "training_coverage.png", "heldout_clean.png", "heldout_noisy.png",
                  "heldout_iqm.png", "prob_improvement_clean.png", "prob_improvement_noisy.png", "heldout_curve.png"):
         assert (out / name).stat().st_size > 0
     table = (out / "summary.md").read_text()
     assert all(f"| {m} |" in table for m in TINY.methods)
     assert "IQM [95% CI]" in table and "stratified-bootstrap" in table and "P(> EME)" in table
+    assert "| value / policy |" in table
 
 
 def test_the_summary_ranks_methods_on_a_seeds_by_houses_score_matrix(bench):

@@ -40,10 +40,10 @@ def test_bench_train_reports_every_phase_the_settings_and_the_ratios(trained):
 def test_bench_learner_measures_each_choice_against_its_alternatives():
     r = bench_learner(seconds=0.05, hardware=Hardware(device="cpu"))
     groups = r["groups"]
-    assert len(groups) == 6
+    assert len(groups) == 7
     first = next(iter(groups.values()))["variants"]
     assert list(first) == ["fp32 NCHW", "fp32 channels-last", "bf16 channels-last"]
     assert first["fp32 NCHW"]["speed_vs_first"] == 1.0 and all(v["gflop_per_s"] > 0 for v in first.values())
     for g in groups.values():
         assert all(v["ms"] > 0 for v in g["variants"].values())
-    assert "fused" in r["table"] and "torch.vmap over 6 models" in r["table"]
+    assert "fused" in r["table"] and "torch.vmap over 6 models" in r["table"] and "SimpleCNN + GRU 512" in r["table"]

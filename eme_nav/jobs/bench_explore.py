@@ -382,7 +382,9 @@ def summarize(config: ExploreBenchConfig, out: Path) -> dict:
             if m in sps:
                 row["sps"] = sps[m]
                 row["cost_vs_ppo"] = round(sps["none"] / sps[m], 3) if "none" in sps else None
-            row["curve"] = _training_curve([_rows(_job_dir(out, m, s) / "metrics.csv") for s in seeds])
+            logs = [_rows(_job_dir(out, m, s) / "metrics.csv") for s in seeds]
+            row["curve"] = _training_curve(logs)
+            row["update_size"] = _update_size(logs)
         methods[m] = row
     for m, row in methods.items():
         for name in ("clean", "noisy"):
@@ -407,6 +409,25 @@ def _heldout_curve(config: ExploreBenchConfig, out: Path, method: str, houses: l
     return {"updates": list(updates), "steps": [p[0]["global_step"] for p in points],
             "iqm": [e["value"] for e in estimates], "ci": [e["ci"] for e in estimates],
             "episodes_per_scene": [p[0]["episodes_per_scene"] for p in points]}
+
+
+UPDATE_SIZE = ("grad_norm_policy", "grad_norm_value", "grad_norm", "grad_clipped")
+
+
+def _update_size(runs: list[list[dict]]) -> dict:
+    """How large each method's policy updates were (the fairness check of the head-to-head): per
+    run the median over its updates of the actor's and the critic's gradient norms (first
+    minibatch), the norm before clipping and the share of minibatches clipped; mean ± std over runs."""
+    out = {}
+    for key in UPDATE_SIZE:
+        medians = [float(np.median([float(r[key]) for r in rows])) for rows in runs if rows and key in rows[0]]
+        if medians:
+            out[key] = _mean_std(medians)
+    if "grad_norm_policy" in out and "grad_norm_value" in out:
+        ratios = [float(np.median([float(r["grad_norm_value"]) / max(float(r["grad_norm_policy"]), 1e-12) for r in rows]))
+                  for rows in runs if rows and "grad_norm_value" in rows[0]]
+        out["value_over_policy"] = _mean_std(ratios)
+    return out
 
 
 def _training_curve(runs: list[list[dict]], points: int = 25) -> dict:
@@ -480,7 +501,7 @@ def summary_markdown(config: ExploreBenchConfig, summary: dict) -> str:
         in_view = f"{screen['mean']:.0%} ± {screen['std']:.0%}" if screen else "—"
         lines.append(f"| {m} | {_ci(noisy['iqm']['value'], noisy['iqm']['ci'])} | {_pm(noisy['coverage'])} | "
                      f"{_p(noisy, 'random')} | {_p(noisy, 'eme')} | {_pm(noisy['explored_m2'], 1)} | {in_view} |")
-    lines += _curve_markdown(c, summary) + _extra_markdown(c, summary)
+    lines += _curve_markdown(c, summary) + _extra_markdown(c, summary) + _update_size_markdown(summary)
     if summary.get("ppo_sps"):
         lines += ["", f"Training speed measured side by side in one process before the jobs: plain PPO "
                   f"{summary['ppo_sps']:.0f} steps/s, the environment alone {summary['env_only_sps']:.0f} steps/s."]
@@ -501,6 +522,21 @@ def _curve_markdown(config: ExploreBenchConfig, summary: dict) -> list[str]:
         h = r["heldout_curve"]
         cells = ([_ci(v, ci) for v, ci in zip(h["iqm"], h["ci"])] if "steps" in h else [_ci(h["iqm"], h["ci"])] * len(steps))
         lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def _update_size_markdown(summary: dict) -> list[str]:
+    """The gradient norms that show whether every method's policy got comparable update sizes."""
+    sized = {m: r["update_size"] for m, r in summary["methods"].items() if r.get("update_size", {}).get("value_over_policy")}
+    if not sized:
+        return []
+    lines = ["", "Update sizes (per run, the median over its updates; mean ± std over seeds): the actor's and the critic's "
+             "gradient norms on the first minibatch, their ratio, the norm before clipping to 0.8, the share of "
+             "minibatches clipped:", "",
+             "| method | policy gradient | value gradient | value / policy | before clipping | clipped |", "|---|---|---|---|---|---|"]
+    for m, u in sized.items():
+        lines.append(f"| {m} | {_pm(u['grad_norm_policy'])} | {_pm(u['grad_norm_value'])} | {_pm(u['value_over_policy'], 2)} "
+                     f"| {_pm(u['grad_norm'])} | {u['grad_clipped']['mean']:.0%} |")
     return lines
 
 

@@ -25,12 +25,14 @@ from eme_nav.jobs.timing import interleaved
 from eme_nav.rl.encoder import EncoderConfig, decode_observations, pack_observations
 from eme_nav.rl.hardware import CoreMeter, Hardware, adam, place, torch_threads
 from eme_nav.rl.policy import ActorCritic
+from eme_nav.rl.ppo import PPOConfig
 
 
-def _policy(precision: str, channels_last: bool, device: torch.device, num_actions: int, size: int) -> ActorCritic:
+def _policy(precision: str, channels_last: bool, device: torch.device, num_actions: int, size: int,
+            recurrent: bool = False) -> ActorCritic:
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(0)
-        policy = place(ActorCritic(EncoderConfig(), size, size, num_actions), device, precision)
+        policy = place(ActorCritic(EncoderConfig(), size, size, num_actions, recurrent), device, precision)
     return policy if channels_last else policy.to(memory_format=torch.contiguous_format)
 
 
@@ -39,10 +41,11 @@ def _input(n: int, size: int, device: torch.device, channels_last: bool) -> torc
     return x.contiguous(memory_format=torch.channels_last if channels_last else torch.contiguous_format)
 
 
-def _minibatch_step(policy: ActorCritic, x: torch.Tensor) -> Callable[[], None]:
+def _minibatch_step(policy: ActorCritic, x: torch.Tensor, sequences: int = 0) -> Callable[[], None]:
+    """One minibatch's forward and backward pass; a recurrent policy reads ``x`` as ``sequences`` sequences."""
     actions = torch.zeros(len(x), dtype=torch.long, device=x.device)
     starts = torch.zeros(len(x), dtype=torch.bool, device=x.device)
-    hidden = policy.initial_hidden(0)
+    hidden = policy.initial_hidden(sequences)
 
     def step() -> None:
         logp, entropy, value, _ = policy.evaluate(x, hidden, starts, actions)
@@ -101,6 +104,13 @@ def bench_learner(resolution: int = 64, envs: int = 8, minibatch: int = 64, roll
                                  ("bf16 channels-last", "bf16", True)):
         ppo[label] = _minibatch_step(_policy(precision, cl, device, actions, size), _input(minibatch, size, device, cl))
     groups[f"PPO minibatch forward + backward ({minibatch} observations)"] = (learner_threads, ppo)
+
+    length = PPOConfig().sequence_length
+    groups[f"PPO minibatch forward + backward, the policy with and without its GRU ({minibatch // length} sequences x "
+           f"{length} steps)"] = (learner_threads, {
+        "SimpleCNN (feed-forward)": ppo["fp32 channels-last"],
+        "SimpleCNN + GRU 512": _minibatch_step(_policy("fp32", True, device, actions, size, recurrent=True),
+                                               _input(minibatch, size, device, True), minibatch // length)})
 
     act = {}
     for label, precision, cl in (("fp32 NCHW", "fp32", False), ("fp32 channels-last", "fp32", True),

@@ -15,8 +15,6 @@ import numpy as np  # noqa: E402
 def plot_curves(curves: dict[str, np.ndarray], out: str | Path, xlabel: str, ylabel: str, title: str,
                 x: dict[str, np.ndarray] | None = None) -> Path:
     """One line per label; a 2-D array is (runs, points) and is drawn as mean ± std shading."""
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=110)
     for label, values in curves.items():
         values = np.atleast_2d(np.asarray(values, float))
@@ -25,28 +23,18 @@ def plot_curves(curves: dict[str, np.ndarray], out: str | Path, xlabel: str, yla
         (line,) = ax.plot(xs, mean, label=label, lw=1.8)
         if values.shape[0] > 1:
             ax.fill_between(xs, mean - std, mean + std, color=line.get_color(), alpha=0.2, lw=0)
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel(ylabel)
-    ax.set_title(title)
-    ax.grid(alpha=0.3)
-    ax.legend()
-    return _save(fig, out)
+    return _finish(fig, ax, out, xlabel, ylabel, title)
 
 
 def plot_bars(values: dict[str, tuple[float, float]], out: str | Path, ylabel: str, title: str) -> Path:
     """Bars of mean ± std, one per label, in the given order."""
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=110)
     labels = list(values)
     means = [values[k][0] for k in labels]
     stds = [values[k][1] for k in labels]
     ax.bar(range(len(labels)), means, yerr=stds, capsize=4, color=plt.cm.tab10(np.arange(len(labels)) % 10))
     ax.set_xticks(range(len(labels)), labels, rotation=20, ha="right")
-    ax.set_ylabel(ylabel)
-    ax.set_title(title)
-    ax.grid(axis="y", alpha=0.3)
-    return _save(fig, out)
+    return _finish(fig, ax, out, None, ylabel, title, grid="y", legend=False)
 
 
 Interval = tuple[float, float, float]  # a point estimate, the low and high ends of its interval
@@ -57,8 +45,6 @@ def plot_intervals(series: dict[str, dict[str, Interval]], out: str | Path, ylab
     """Point estimates with their confidence intervals as whiskers: one column per label (in
     first-seen order), the series side by side within it. ``reference`` draws a dashed line
     (0.5 for a probability of improvement: no better, no worse)."""
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     labels = list(dict.fromkeys(label for values in series.values() for label in values))
     fig, ax = plt.subplots(figsize=(max(6.4, 0.6 * len(labels) + 2), 4.0), dpi=110)
     width = 0.6 / len(series)
@@ -70,19 +56,13 @@ def plot_intervals(series: dict[str, dict[str, Interval]], out: str | Path, ylab
         ax.axhline(reference, color="gray", ls="--", lw=1, label=f"{reference:g}")
     ax.set_xticks(range(len(labels)), labels, rotation=20, ha="right")
     ax.set_xlim(-0.6, len(labels) - 0.4)
-    ax.set_ylabel(ylabel)
-    ax.set_title(title)
-    ax.grid(axis="y", alpha=0.3)
-    ax.legend()
-    return _save(fig, out)
+    return _finish(fig, ax, out, None, ylabel, title, grid="y")
 
 
 def plot_interval_curves(curves: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]], out: str | Path,
                          xlabel: str, ylabel: str, title: str, flat: dict[str, Interval] | None = None) -> Path:
     """One line per label, ``(x, point, low, high)``, its interval shaded; ``flat`` labels (agents
     that do not learn) are dashed horizontal lines with their interval as a band."""
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=110)
     for k, (label, (xs, point, low, high)) in enumerate(curves.items()):
         ax.plot(xs, point, marker="o", ms=3, lw=1.8, color=f"C{k}", label=label)
@@ -90,11 +70,21 @@ def plot_interval_curves(curves: dict[str, tuple[np.ndarray, np.ndarray, np.ndar
     for k, (label, (point, low, high)) in enumerate((flat or {}).items(), len(curves)):
         ax.axhline(point, color=f"C{k}", ls="--", lw=1.4, label=label)
         ax.axhspan(low, high, color=f"C{k}", alpha=0.12, lw=0)
-    ax.set_xlabel(xlabel)
+    return _finish(fig, ax, out, xlabel, ylabel, title)
+
+
+def _finish(fig, ax, out: str | Path, xlabel: str | None, ylabel: str, title: str, grid: str = "both",
+            legend: bool = True) -> Path:
+    """Axis labels, title, grid and legend, then the file (its folder made if missing)."""
+    if xlabel is not None:
+        ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.set_title(title)
-    ax.grid(alpha=0.3)
-    ax.legend()
+    ax.grid(axis=grid, alpha=0.3)
+    if legend:
+        ax.legend()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
     return _save(fig, out)
 
 
