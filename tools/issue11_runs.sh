@@ -1,0 +1,28 @@
+#!/usr/bin/env bash
+# Issue 11's runs, one after another, each resumable (finished jobs are kept; a killed run resumes).
+# Rerun this script to continue. Results: runs/h2h/*/summary.{json,md} and plots.
+# The code is frozen at commit ee7988d in a git worktree, so that every job of these benchmarks runs the same
+# code while main moves on; recreate it if missing:  git -C /work/main worktree add /work/h2h-code ee7988d
+set -eu
+cd /work/h2h-code  # the code frozen at ee7988d (a git worktree), so main can move on while this runs
+export PYTHONPATH=/work/h2h-code
+E="/work/main/.venv/bin/python -m eme_nav.cli"
+SHARED="../shared/scenes/aws_small_house ../shared/scenes/willowgarage"
+ALL=eme,eme-static,eme-ep,icm,rnd,ride,ride-noep,noveld,noveld-noep,e3b,liberty,random,frontier
+COMMON="--steps 51200 --workers 2 --sps-rounds 0 --quiet"
+# 1. the head-to-head, reward-free, 5 seeds, clean training; every method also on the two real scans
+$E bench explore --methods $ALL --seeds 5 $COMMON --extra-test-scenes $SHARED --out /work/main/runs/h2h/clean
+# 2. the same, trained with the Noisy-TV screen in every training house
+$E bench explore --methods $ALL --seeds 5 $COMMON --train-noisy-tv --out /work/main/runs/h2h/tv
+# 3. four times the budget, with held-out curves
+$E bench explore --methods eme,eme-static,eme-ep,noveld,e3b,random --seeds 3 --steps 204800 --workers 2 \
+    --sps-rounds 0 --quiet --eval-points 6 --extra-test-scenes $SHARED --out /work/main/runs/h2h/long
+# 4. ablation rows, 3 seeds each: EME's metric trained as before issue 11 (4 steps, the latest rollout
+#    only); EME with the feed-forward policy; the baselines at their Table 9 coefficients
+$E bench explore --methods eme,random --seeds 3 $COMMON --bonus-option updates=4 --bonus-option replay=1024 \
+    --out /work/main/runs/h2h/ablate_metric
+$E bench explore --methods eme,noveld,random --seeds 3 $COMMON --feed-forward --out /work/main/runs/h2h/ablate_feedforward
+$E bench explore --methods rnd,ride,e3b,random --seeds 3 $COMMON --bonus-coef 0.1 --out /work/main/runs/h2h/ablate_coef_0.1
+$E bench explore --methods icm,random --seeds 3 $COMMON --bonus-coef 0.005 --out /work/main/runs/h2h/ablate_coef_0.005
+$E bench explore --methods liberty,random --seeds 3 $COMMON --bonus-coef 0.05 --out /work/main/runs/h2h/ablate_coef_0.05
+echo done > /work/main/runs/h2h/DONE
