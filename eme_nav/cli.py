@@ -187,7 +187,7 @@ def _option(text: str) -> tuple[str, object]:
 def cmd_train(args) -> int:
     from eme_nav.training.train import TrainConfig, train
 
-    from eme_nav.rl.ppo import PPOConfig
+    from eme_nav.rl.config import PPOConfig
 
     config = TrainConfig(scenes=args.scenes, bonus=args.bonus, total_steps=args.steps, num_envs=args.envs, seed=args.seed,
                          resolution=args.resolution, semantic=args.semantic, recurrent=args.recurrent, reward=args.reward,
@@ -264,6 +264,20 @@ def cmd_record(args) -> int:
     return 0
 
 
+def viewer_command(args, path: Path) -> tuple[list[str], str]:
+    """The rerun viewer's command line for ``eme-nav view`` and the URL to open with ``--web``.
+
+    The web viewer listens on ``--host`` (this machine only, 127.0.0.1, unless told otherwise:
+    rerun's own default is every interface)."""
+    shown = "127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host
+    url = f"http://{shown}:{args.web_port}/?url=rerun%2Bhttp%3A%2F%2F{shown}%3A{args.grpc_port}%2Fproxy"
+    command = [sys.executable, "-m", "rerun", str(path)]  # rerun-sdk's bundled viewer binary
+    if args.web:
+        command += ["--serve-web", "--web-viewer-port", str(args.web_port), "--port", str(args.grpc_port),
+                    "--bind", args.host]
+    return command, url
+
+
 def cmd_view(args) -> int:
     import os
     import subprocess
@@ -276,7 +290,7 @@ def cmd_view(args) -> int:
     with path.open("rb") as f:
         if f.read(3) != b"RRF":
             raise RecordingError(f"{path} is not a Rerun recording (.rrd): it does not start with the RRF header; record it again")
-    url = f"http://127.0.0.1:{args.web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{args.grpc_port}%2Fproxy"
+    command, url = viewer_command(args, path)
     headless = sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
     if headless and not args.web:
         raise RecordingError(
@@ -284,9 +298,7 @@ def cmd_view(args) -> int:
             f"and open {url} in a browser (over SSH: `ssh -L {args.web_port}:127.0.0.1:{args.web_port} "
             f"-L {args.grpc_port}:127.0.0.1:{args.grpc_port} HOST` first)"
         )
-    command = [sys.executable, "-m", "rerun", str(path)]  # rerun-sdk's bundled viewer binary
     if args.web:
-        command += ["--serve-web", "--web-viewer-port", str(args.web_port), "--port", str(args.grpc_port)]
         print(f"serving {path}: open {url} (Ctrl-C stops)", flush=True)
     return subprocess.call(command)
 
@@ -396,10 +408,73 @@ def cmd_generate(args) -> int:
 # ----------------------------------------------------------------------------- parser
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from eme_nav.rl.ppo import PPOConfig
+class _Parser(argparse.ArgumentParser):
+    """Every (sub)command's help shows each option's default."""
 
-    parser = argparse.ArgumentParser(prog="eme-nav", description="GPU-free Habitat-style exploration simulator")
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", argparse.ArgumentDefaultsHelpFormatter)
+        super().__init__(*args, **kwargs)
+
+
+# help for the options whose meaning is the same in every command that has them
+_COMMON_HELP = {
+    "--json": "print the result as JSON instead of a table",
+    "--quiet": "no progress bar",
+    "--envs": "agents stepped together (one batched ray cast per scene per step)",
+    "--resolution": "square image size of the views the networks see, in pixels",
+    "--seed": "seeds every random draw (the same seed gives the same result)",
+    "--rollout-steps": "PPO rollout length per env (the paper: 128)",
+    "--episode-steps": "steps per episode (Habitat: 500)",
+}
+# help for options that mean something particular in one command
+_HELP = {
+    ("topdown", "--out"): "the PNG to write",
+    ("render", "--width"): "image width in pixels",
+    ("render", "--height"): "image height in pixels",
+    ("render", "--hfov"): "horizontal field of view in degrees (Habitat: 90)",
+    ("render", "--sensor-height"): "camera height above the floor in metres (Habitat: 1.25)",
+    ("render", "--seed"): "seeds the navigable point drawn when --position is not given",
+    ("render", "--out"): "the folder to write the images, depth, semantics and pose into",
+    ("demo", "--train-steps"): "training steps of the demo's EME agent",
+    ("demo", "--out"): "the folder for the demo's pictures, run and evaluations",
+    ("train", "--out"): "the run's folder (config, metrics, TensorBoard logs, checkpoints)",
+    ("eval", "--checkpoint"): "a trained run's checkpoint, RUN/ckpt.pt",
+    ("eval", "--agent"): "a reference agent instead of a checkpoint",
+    ("eval", "--scenes"): "a split name (test), a folder of scenes or a scene",
+    ("eval", "--seed"): "seeds the start poses and the policy's action draws",
+    ("record", "--out"): "the Rerun recording (.rrd) to write",
+    ("bench render", "scene"): "a mesh file or an MP3D-style scene folder",
+    ("bench render", "--sizes"): "square image sizes to measure, in pixels",
+    ("bench train", "--scenes"): "the scenes the environments run in (a split, a folder or a scene)",
+    ("bench train", "--rounds"): "rounds of every variant taking turns (the median round is reported)",
+    ("bench train", "--bonuses"): "bonuses to measure beside plain PPO (none)",
+    ("bench explore", "--seeds"): "seeds 0..N-1 of every method",
+    ("bench explore", "--train-scenes"): "the training split (or folder)",
+    ("bench explore", "--test-scenes"): "the held-out split (or folder) every method is evaluated on",
+    ("bench explore", "--out"): "the results folder (rerunning with it resumes)",
+    ("generate", "--out"): "the folder to write the house (or, with --splits, the splits) into",
+    ("generate", "--seed"): "the house's seed (one seed, one house)",
+}
+
+
+def _fill_help(parser: argparse.ArgumentParser, command: str = "") -> None:
+    """Give every option a line of help (``--help`` shows it with its default)."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                _fill_help(sub, f"{command} {name}".strip())
+        elif not action.help:
+            key = action.option_strings[-1] if action.option_strings else action.dest
+            action.help = _HELP.get((command, key)) or _COMMON_HELP.get(key)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The whole command line; it imports no torch, so ``--help`` is quick."""
+    from eme_nav import __version__
+    from eme_nav.rl.config import PPOConfig
+
+    parser = _Parser(prog="eme-nav", description="GPU-free Habitat-style exploration simulator")
+    parser.add_argument("--version", action="version", version=f"eme-nav {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     scene = sub.add_parser("scene", help="inspect a scene").add_subparsers(dest="scene_command", required=True)
@@ -518,6 +593,8 @@ def build_parser() -> argparse.ArgumentParser:
     vw.add_argument("--web", action="store_true", help="serve the web viewer instead (headless machines, SSH)")
     vw.add_argument("--web-port", type=int, default=9090, help="HTTP port of the web viewer")
     vw.add_argument("--grpc-port", type=int, default=9877, help="port the recording is served from")
+    vw.add_argument("--host", default="127.0.0.1",
+                    help="address the web viewer listens on: this machine only by default; 0.0.0.0 for every interface")
     vw.set_defaults(func=cmd_view)
 
     bench = sub.add_parser("bench", help="benchmarks").add_subparsers(dest="bench_command", required=True)
@@ -601,6 +678,7 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--check", action="store_true", help="with --splits: verify the files regenerate byte for byte")
     gen.add_argument("--out", default="generated")
     gen.set_defaults(func=cmd_generate)
+    _fill_help(parser)
     return parser
 
 

@@ -139,3 +139,80 @@ def test_render_negative_position_both_spellings(tmp_path, capsys, aws_collision
     for i, argv in enumerate([["--position", "-0.075,-3.725,0"], ["--position=-0.075,-3.725,0"]]):
         run(capsys, ["render", str(aws_collision), *argv, "--width", "8", "--height", "8", "--out", str(tmp_path / str(i))])
         assert json.loads((tmp_path / str(i) / "pose.json").read_text())["position"] == pytest.approx([-0.075, -3.725, 0])
+
+
+def test_version_module_entry_and_a_help_that_imports_no_torch():
+    import subprocess
+    import sys
+
+    import eme_nav
+
+    out = subprocess.run([sys.executable, "-m", "eme_nav", "--version"], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == f"eme-nav {eme_nav.__version__}"
+    probe = "import sys; from eme_nav.cli import build_parser; build_parser(); print('torch' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout.strip() == "False"
+
+
+def test_help_shows_defaults(capsys):
+    with pytest.raises(SystemExit):
+        main(["train", "--help"])
+    text = capsys.readouterr().out
+    assert "(default: 100000)" in text and "(default: eme)" in text
+
+
+def test_the_web_viewer_listens_on_this_machine_only_unless_told(tmp_path):
+    from eme_nav.cli import build_parser, viewer_command
+
+    rrd = tmp_path / "run.rrd"
+    args = build_parser().parse_args(["view", str(rrd), "--web"])
+    command, url = viewer_command(args, rrd)
+    assert command[command.index("--bind") + 1] == "127.0.0.1" and url.startswith("http://127.0.0.1:9090/")
+    args = build_parser().parse_args(["view", str(rrd), "--web", "--host", "0.0.0.0"])
+    command, url = viewer_command(args, rrd)
+    assert command[command.index("--bind") + 1] == "0.0.0.0" and url.startswith("http://127.0.0.1:")
+    assert "--bind" not in viewer_command(build_parser().parse_args(["view", str(rrd)]), rrd)[0]
+
+
+def _subcommands(parser, prefix=()):
+    import argparse
+
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield (*prefix, name), sub
+                yield from _subcommands(sub, (*prefix, name))
+
+
+def test_every_option_has_help():
+    from eme_nav.cli import build_parser
+
+    import argparse
+
+    missing = [(" ".join(cmd), a.option_strings or a.dest) for cmd, sub in _subcommands(build_parser())
+               for a in sub._actions
+               if not a.help and "-h" not in a.option_strings and not isinstance(a, argparse._SubParsersAction)]
+    assert not missing, missing
+
+
+def test_the_readme_command_table_matches_the_parser():
+    """Every command of README's table exists, and every --flag it shows is one of that command's options."""
+    import re
+    from pathlib import Path
+
+    from eme_nav.cli import build_parser
+
+    commands = {cmd: {s for a in sub._actions for s in a.option_strings} for cmd, sub in _subcommands(build_parser())}
+    rows = [line for line in Path("README.md").read_text().splitlines() if line.startswith("| `eme-nav ")]
+    assert len(rows) >= 12
+    checked = 0
+    for row in rows:
+        for usage in re.findall(r"`(eme-nav [^`]*)`", re.split(r"(?<!\\)\|", row)[1]):
+            words = usage.split()[1:]
+            cmd = tuple(w for w in words[:2] if re.fullmatch(r"[a-z][a-z-]*", w))
+            while cmd not in commands:
+                cmd = cmd[:-1]
+                assert cmd, f"README names a command the parser lacks: {usage}"
+            flags = set(re.findall(r"(--[a-z][a-z0-9-]*)", usage))
+            assert flags <= commands[cmd], f"{usage}: {sorted(flags - commands[cmd])} are not options of eme-nav {' '.join(cmd)}"
+            checked += 1
+    assert checked >= 14

@@ -10,7 +10,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "eme_nav"
 # Each layer may import only itself and the layers before it (the brief's one-way architecture).
 LAYERS = ["errors", "scene", "render", "sim", "env", "agents", "rl", "bonus", "viz", "training", "top"]
-TOP = {"cli", "jobs"}
+TOP = {"cli", "jobs", "__main__"}
 
 
 def _layer(module: str) -> str:

@@ -13,63 +13,8 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from eme_nav.errors import ConfigError
+from eme_nav.rl.config import PPOConfig  # noqa: F401  (re-exported: PPO's settings live beside its maths)
 from eme_nav.rl.policy import ActorCritic
-
-
-@dataclass(frozen=True)
-class PPOConfig:
-    """PPO settings; defaults are the paper's Habitat table (Table 8) and Habitat-baselines'.
-
-    Attributes:
-        num_steps: rollout length per environment (128).
-        gamma / gae_lambda: discount and GAE's tau (0.99, 0.95).
-        clip: PPO's probability-ratio clip (0.2), decayed linearly to 0 when ``linear_clip_decay``.
-        epochs / num_minibatches: passes over each rollout and minibatches per pass (2, 16).
-        value_coef / entropy_coef: loss weights (0.5, 5e-5).
-        lr / eps: Adam's learning rate and epsilon (7e-5, 1e-5).
-        max_grad_norm: gradient clipping (0.8).
-        clip_value_loss: clip the value update like the policy's (Habitat does).
-        sequence_length: a recurrent policy's minibatches are sequences of this many steps of
-            one env, each replayed from the hidden state it acted from (stored in the rollout);
-            with 8 envs, whole-env minibatches (habitat-baselines) could not make Table 8's 16.
-            The whole rollout when it does not divide ``num_steps``.
-        normalize_advantages: normalise the advantages over the whole batch, once per update
-            (habitat-baselines' ``use_normalized_advantage``; per 64-sample minibatch, the
-            scale would jitter from one minibatch to the next).
-    """
-
-    num_steps: int = 128
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    clip: float = 0.2
-    linear_clip_decay: bool = True
-    epochs: int = 2
-    num_minibatches: int = 16
-    value_coef: float = 0.5
-    entropy_coef: float = 5e-5
-    lr: float = 7e-5
-    eps: float = 1e-5
-    max_grad_norm: float = 0.8
-    clip_value_loss: bool = True
-    sequence_length: int = 16
-    normalize_advantages: bool = True
-
-    def __post_init__(self) -> None:
-        checks = {
-            "num_steps": self.num_steps >= 1, "gamma": 0 <= self.gamma <= 1, "gae_lambda": 0 <= self.gae_lambda <= 1,
-            "clip": self.clip > 0, "epochs": self.epochs >= 1, "num_minibatches": self.num_minibatches >= 1,
-            "lr": self.lr > 0, "eps": self.eps > 0, "max_grad_norm": self.max_grad_norm > 0,
-            "value_coef": self.value_coef >= 0, "entropy_coef": self.entropy_coef >= 0,
-            "sequence_length": self.sequence_length >= 1,
-        }
-        for name, ok in checks.items():
-            if not ok:
-                raise ConfigError(f"PPOConfig.{name}={getattr(self, name)!r} is out of range")
-
-    def clip_at(self, progress: float) -> float:
-        """The clip after ``progress`` (0..1) of training."""
-        return self.clip * (1.0 - progress) if self.linear_clip_decay else self.clip
 
 
 def compute_gae(
