@@ -169,7 +169,7 @@ def cmd_demo(args) -> int:
     from eme_nav.jobs.demo import run_demo
 
     run_demo(Path(args.out), train_steps=args.train_steps, episodes=args.episodes, seed=args.seed, scene=args.scene,
-             resume=args.resume, hardware=_hardware(args))
+             resume=args.resume, overwrite=args.overwrite, hardware=_hardware(args))
     return 0
 
 
@@ -195,7 +195,8 @@ def cmd_train(args) -> int:
                          bonus_options=dict(args.bonus_option), episode_steps=args.episode_steps, noisy_tv=args.noisy_tv,
                          ppo=PPOConfig(num_steps=args.rollout_steps, lr=args.lr, entropy_coef=args.entropy_coef,
                                        epochs=args.epochs, num_minibatches=args.minibatches, clip=args.clip))
-    ckpt = train(config, args.out, resume=args.resume, progress=not args.quiet, hardware=_hardware(args))
+    ckpt = train(config, args.out, resume=args.resume, progress=not args.quiet, hardware=_hardware(args),
+                 overwrite=args.overwrite)
     print(f"wrote {ckpt}, {Path(args.out) / 'metrics.csv'}, {Path(args.out) / 'config.json'}, TensorBoard logs in {Path(args.out) / 'tb'}")
     return 0
 
@@ -505,7 +506,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--scene", default=None, help="evaluation scene (default: the first shipped test house)")
     demo.add_argument("--train-steps", type=int, default=16_384)
     demo.add_argument("--episodes", type=int, default=2, help="evaluation episodes per agent")
-    demo.add_argument("--resume", action="store_true", help="continue an interrupted demo's training run")
+    demo.add_argument("--resume", action="store_true", help="continue an interrupted demo's training run (as train --resume)")
+    demo.add_argument("--overwrite", action="store_true", help="replace the demo already in OUT (its training run is deleted)")
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--out", default="demo_out")
     _add_hardware_args(demo)
@@ -539,7 +541,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--epochs", type=int, default=defaults.epochs, help="PPO epochs per rollout (paper: 2)")
     tr.add_argument("--minibatches", type=int, default=defaults.num_minibatches, help="minibatches per epoch (paper: 16)")
     tr.add_argument("--clip", type=float, default=defaults.clip, help="PPO clip, decayed linearly (paper: 0.2)")
-    tr.add_argument("--resume", action="store_true", help="continue from OUT/ckpt.pt with the same settings")
+    tr.add_argument("--resume", action="store_true",
+                    help="continue from OUT/ckpt.pt with the same settings (a larger --steps extends the run)")
+    tr.add_argument("--overwrite", action="store_true", help="replace the run already in OUT (its files are deleted)")
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
     tr.add_argument("--out", required=True)
     _add_hardware_args(tr)
@@ -683,9 +687,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from eme_nav.errors import TrainingInterrupted
+
+    argv = sys.argv[1:] if argv is None else argv
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
+    except TrainingInterrupted as exc:
+        again = [a for a in argv if a not in ("--resume", "--overwrite")]
+        print(f"eme-nav: {exc}:\n  eme-nav {' '.join(again)} --resume", file=sys.stderr)
+        return 130
     except EmeNavError as exc:
         print(f"eme-nav: error: {exc}", file=sys.stderr)
         return 2

@@ -28,3 +28,7 @@ class ActionError(EmeNavError, ValueError):
 
 class RecordingError(EmeNavError):
     """A Rerun recording cannot be written, found, read or shown (missing file, not an .rrd, no display)."""
+
+
+class TrainingInterrupted(EmeNavError):
+    """Training stopped on Ctrl-C after writing a checkpoint; ``--resume`` continues it."""

@@ -98,14 +98,53 @@ def test_kept_checkpoints_bonus_options_and_the_logged_diagnostics(tmp_path):
         TrainConfig(bonus="eme", bonus_options={"updates": 0})
 
 
-def test_resume_refuses_a_different_config(tmp_path, capsys):
+def test_a_run_folder_is_never_overwritten_silently_and_a_run_can_be_extended(tmp_path):
     cfg = TrainConfig(bonus="none", total_steps=2 * 2 * 16, **TINY)
     train(cfg, tmp_path, progress=False)
-    other = TrainConfig(bonus="none", total_steps=2 * 2 * 16, seed=9, **TINY)
-    from eme_nav.errors import ConfigError
+    with pytest.raises(ConfigError, match="seed differ from .*only --steps may grow"):
+        train(TrainConfig(bonus="none", total_steps=2 * 2 * 16, seed=9, **TINY), tmp_path, resume=True, progress=False)
+    with pytest.raises(ConfigError, match="already holds a training run .*--resume, or replace it with --overwrite"):
+        train(cfg, tmp_path, progress=False)
+    longer = TrainConfig(bonus="none", total_steps=3 * 2 * 16, **TINY)
+    train(longer, tmp_path, resume=True, progress=False)  # extended by one update
+    assert [int(r["update"]) for r in rows(tmp_path)] == [1, 2, 3]
+    with pytest.raises(ConfigError, match="total_steps differ"):  # shrinking is not extending
+        train(cfg, tmp_path, resume=True, progress=False)
+    (tmp_path / "ckpt_u00001.pt").write_bytes(b"stale")
+    train(cfg, tmp_path, progress=False, overwrite=True)
+    assert [int(r["update"]) for r in rows(tmp_path)] == [1, 2] and not (tmp_path / "ckpt_u00001.pt").exists()
+    assert len(list((tmp_path / "tb").iterdir())) == 1  # the old run's TensorBoard file went with it
 
-    with pytest.raises(ConfigError, match="config differs"):
-        train(other, tmp_path, resume=True, progress=False)
+
+def test_ctrl_c_checkpoints_the_finished_update_and_prints_the_resume_command(tmp_path):
+    run = tmp_path / "run"
+    args = ["train", "--bonus", "none", "--scenes", "scenes/train/train_000", "--steps", str(40 * 2 * 16), "--envs", "2",
+            "--checkpoint-every", "100", "--rollout-steps", "16", "--episode-steps", "24", "--quiet", "--out", str(run)]
+    proc = subprocess.Popen([sys.executable, "-m", "eme_nav", *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            text=True)
+    deadline = time.time() + 240
+    while time.time() < deadline and not ((run / "metrics.csv").exists() and len(rows(run)) >= 2):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=240)
+    assert proc.returncode == 130, err
+    saved = torch.load(run / "ckpt.pt", weights_only=True)
+    assert saved["update"] == len(rows(run)) < 40  # the update in flight finished and was checkpointed
+    assert "interrupted after update" in err and f"eme-nav {' '.join(args)} --resume" in err and "Traceback" not in err
+
+
+def test_bad_checkpoints_and_a_run_folder_as_the_checkpoint(tmp_path, capsys):
+    train(TrainConfig(bonus="none", total_steps=2 * 16, **TINY), tmp_path / "run", progress=False)
+    assert main(["eval", "--checkpoint", str(tmp_path / "run"), "--scenes", "scenes/test/test_000", "--episodes", "1",
+                 "--steps", "8", "--quiet"]) == 0  # the run's folder stands for its ckpt.pt
+    capsys.readouterr()
+    (tmp_path / "bytes.pt").write_bytes(os.urandom(256))
+    (tmp_path / "config.json").write_text("{}")
+    torch.save(torch.zeros(3), tmp_path / "tensor.pt")
+    for bad in ("bytes.pt", "config.json", "tensor.pt"):
+        assert main(["eval", "--checkpoint", str(tmp_path / bad), "--scenes", "scenes/test/test_000"]) == 2
+        err = capsys.readouterr().err
+        assert f"{tmp_path / bad} is not an eme-nav checkpoint" in err and "ckpt.pt" in err and len(err) < 400, err
 
 
 def test_eval_of_a_checkpoint_and_of_the_reference_agents(tmp_path, capsys):
@@ -184,6 +223,14 @@ def test_demo_writes_its_views_plots_maps_and_summary(tmp_path, capsys):
     for agent in ("eme", "random"):
         assert 0 < summary[agent]["coverage"]["mean"] <= 1
     assert "coverage on test_000" in capsys.readouterr().out
+    # demo and train agree: an existing demo is refused without --resume or --overwrite, at once
+    assert main(["demo", "--train-steps", "1024", "--episodes", "1", "--out", str(out)]) == 2
+    assert "--resume, or replace it with --overwrite" in capsys.readouterr().err
+    assert main(["demo", "--episodes", "0", "--out", str(tmp_path / "other")]) == 2
+    assert "--episodes and --train-steps must be >= 1" in capsys.readouterr().err
+    assert not (tmp_path / "other").exists()  # refused before any work
+    assert main(["demo", "--resume", "--out", str(tmp_path / "fresh")]) == 2
+    assert "no checkpoint" in capsys.readouterr().err
 
 
 def test_eme_factor_compares_the_trained_houses_with_unseen_ones(tmp_path, capsys):

@@ -244,7 +244,8 @@ def _run_job(config: ExploreBenchConfig, out: Path, method: str, seed: int, hard
     else:
         cfg = config.train_config(method, seed)
         if not (d / "train.json").exists():
-            ckpt = train(cfg, d, resume=(d / CHECKPOINT).exists(), progress=False, hardware=hardware)
+            started = (d / CHECKPOINT).exists()  # else a run killed before its first checkpoint: start it again
+            ckpt = train(cfg, d, resume=started, overwrite=not started, progress=False, hardware=hardware)
             rows = _rows(d / "metrics.csv")
             write_json_atomic({"global_step": int(rows[-1]["global_step"]), "sps": _run_sps(rows), "coef": cfg.coef,
                                "checkpoint": ckpt.name, "hardware": hardware.describe()}, d / "train.json")

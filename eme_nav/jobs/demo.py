@@ -17,6 +17,7 @@ import numpy as np
 from eme_nav.agents import RandomAgent
 from eme_nav.env.explore import ExploreEnv
 from eme_nav.rl.hardware import Hardware
+from eme_nav.errors import ConfigError
 from eme_nav.scene.catalog import list_scenes
 from eme_nav.training.evaluate import PolicyAgent, evaluate
 from eme_nav.training.train import TrainConfig, train, write_json_atomic
@@ -25,7 +26,11 @@ from eme_nav.viz.topdown import colorize_depth, colorize_ids, write_png
 
 
 def run_demo(out: Path, train_steps: int = 16_384, episodes: int = 2, seed: int = 0, scene: str | None = None,
-             resume: bool = False, hardware: Hardware = Hardware()) -> dict:
+             resume: bool = False, hardware: Hardware = Hardware(), overwrite: bool = False) -> dict:
+    """The main job (README): first views, a short EME training run, its coverage against random's.
+    ``resume`` / ``overwrite`` mean what they mean for ``train`` (an existing demo is refused otherwise)."""
+    if episodes < 1 or train_steps < 1:
+        raise ConfigError(f"--episodes and --train-steps must be >= 1, got {episodes} and {train_steps}")
     test_scene = list_scenes(scene if scene is not None else "test")[0]
     out.mkdir(parents=True, exist_ok=True)
 
@@ -38,7 +43,7 @@ def run_demo(out: Path, train_steps: int = 16_384, episodes: int = 2, seed: int 
 
     print(f"2/3 training EME reward-free on the shipped train split for {train_steps} steps")
     config = TrainConfig(scenes="train", bonus="eme", total_steps=train_steps, seed=seed)
-    ckpt = train(config, out / "run", resume=resume and (out / "run" / "ckpt.pt").exists(), hardware=hardware)
+    ckpt = train(config, out / "run", resume=resume, hardware=hardware, overwrite=overwrite)
 
     print(f"3/3 evaluating on {test_scene.parent.name} (never seen in training), {episodes} episodes each")
     trained = evaluate(PolicyAgent(ckpt, hardware), test_scene, episodes, seed + 1, config.env_config(), out=out / "eval_eme")

@@ -41,19 +41,26 @@ class PolicyAgent:
 
     def __init__(self, checkpoint: str | Path, hardware: Hardware = Hardware()):
         path = Path(checkpoint)
+        if path.is_dir() and (path / "ckpt.pt").is_file():  # a run's folder
+            path = path / "ckpt.pt"
         if not path.is_file():
             raise ConfigError(f"checkpoint not found: {path} (train one with `eme-nav train ... --out RUN`; it is RUN/ckpt.pt)")
         self.device = hardware.torch_device()
         self.hardware = hardware
         try:
             state = load_checkpoint(path)
+            if not isinstance(state, dict):
+                raise TypeError(f"it holds a {type(state).__name__}, not a checkpoint's dictionary")
             self.config = TrainConfig.from_json(state["config"])
             self.num_actions = int(state["num_actions"])
             self.policy = place(build_policy(self.config, self.num_actions), self.device, hardware.precision)
             self.policy.load_state_dict(state["policy"])
             self._bonus_state = state["bonus"]
-        except (KeyError, RuntimeError, EOFError, ValueError, pickle.UnpicklingError) as exc:
-            raise ConfigError(f"{path} is not an eme-nav checkpoint ({exc})") from exc
+        except (KeyError, RuntimeError, EOFError, ValueError, TypeError, IndexError, AttributeError,
+                pickle.UnpicklingError) as exc:
+            reason = str(exc).splitlines()[0][:160] if str(exc) else type(exc).__name__
+            raise ConfigError(f"{path} is not an eme-nav checkpoint ({reason}); pass a run's RUN/ckpt.pt from "
+                              "`eme-nav train --out RUN`") from exc
         self.path = path
         self.policy.eval()
         self.steps = int(state["global_step"])

@@ -16,6 +16,8 @@ import csv
 import json
 import math
 import os
+import shutil
+import signal
 import time
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -27,7 +29,7 @@ from tqdm import tqdm
 from eme_nav.bonus.registry import BONUSES, BonusSpec, check_bonus_options, default_coef, make_bonus
 from eme_nav.env.core import EnvConfig
 from eme_nav.env.vector import ExploreVectorEnv
-from eme_nav.errors import ConfigError
+from eme_nav.errors import ConfigError, TrainingInterrupted
 from eme_nav.render.camera import CameraConfig
 from eme_nav.rl.encoder import EncoderConfig, decode_observations, pack_observations
 from eme_nav.rl.hardware import CoreMeter, Hardware, adam, place, torch_threads
@@ -332,10 +334,61 @@ class Rollout:
         return finished, info, last_value
 
 
+RUN_FILES = ("config.json", "metrics.csv", CHECKPOINT)
+
+
+def changed_fields(saved: TrainConfig, new: TrainConfig) -> list[str]:
+    """The settings (``ppo.lr`` for PPO's) in which ``new`` differs from ``saved``."""
+    changed = [f.name for f in fields(TrainConfig) if f.name != "ppo" and getattr(saved, f.name) != getattr(new, f.name)]
+    return changed + [f"ppo.{f.name}" for f in fields(PPOConfig) if getattr(saved.ppo, f.name) != getattr(new.ppo, f.name)]
+
+
+def clear_run(out: Path) -> None:
+    """Remove a previous run's files from ``out`` (checkpoints, metrics, TensorBoard logs, config)."""
+    for pattern in ("ckpt*.pt", "bonus_bulky_u*.pt", "metrics.csv", "config.json"):
+        for path in out.glob(pattern):
+            path.unlink()
+    if (out / "tb").is_dir():
+        shutil.rmtree(out / "tb")
+
+
+class StopOnInterrupt:
+    """While active, the first Ctrl-C only asks to stop (``requested``) so the update in progress can
+    finish and be checkpointed; a second one interrupts at once. Only in the main thread (where
+    Python delivers signals); elsewhere it does nothing."""
+
+    def __init__(self):
+        self.requested = False
+        self._previous = None
+
+    def _handle(self, signum, frame) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+        tqdm.write("Ctrl-C: finishing this update, then writing a checkpoint (Ctrl-C again stops at once)")
+
+    def __enter__(self) -> "StopOnInterrupt":
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+
+
 def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True,
-          hardware: Hardware = Hardware()) -> Path:
+          hardware: Hardware = Hardware(), overwrite: bool = False) -> Path:
     """Train and return the final checkpoint path. ``resume`` continues from ``out/ckpt.pt``
-    (on any device: ``hardware`` is how this process computes, not part of the run's identity)."""
+    (on any device: ``hardware`` is how this process computes, not part of the run's identity),
+    with the same settings or a larger ``total_steps`` (the run extended; PPO's clip decay is
+    spread over the new length). A folder that already holds a run is refused unless ``resume``
+    or ``overwrite`` (which deletes the old run's files first).
+
+    Ctrl-C (SIGINT) finishes the update in progress, writes a checkpoint and raises
+    :class:`TrainingInterrupted`, which names the command that resumes; a second Ctrl-C stops at once."""
     out = Path(out)
     device = hardware.torch_device()
     out.mkdir(parents=True, exist_ok=True)
@@ -345,9 +398,18 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
         if not ckpt_path.exists():
             raise ConfigError(f"--resume: no checkpoint at {ckpt_path}; start the run without --resume")
         saved = TrainConfig.from_json(json.loads((out / "config.json").read_text()))
-        if saved != config:
-            raise ConfigError(f"--resume: the config differs from {out / 'config.json'}; resume with the same settings")
+        changed = changed_fields(saved, config)
+        extended = changed == ["total_steps"] and config.total_steps > saved.total_steps
+        if changed and not extended:
+            raise ConfigError(f"--resume: {', '.join(changed)} differ from {out / 'config.json'}; resume with the same "
+                              "settings (only --steps may grow, to extend the run)")
         state = load_checkpoint(ckpt_path)
+    else:
+        existing = [name for name in RUN_FILES if (out / name).exists()]
+        if existing and not overwrite:
+            raise ConfigError(f"{out} already holds a training run ({', '.join(existing)}): continue it with --resume, "
+                              "or replace it with --overwrite")
+        clear_run(out)
     write_json_atomic({**config.to_json(), "hardware": hardware.describe()}, out / "config.json")
 
     ppo = config.ppo
@@ -384,72 +446,80 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
                desc=f"train {config.bonus}", disable=not progress)
     t0, steps0 = time.perf_counter(), global_step
     meter = CoreMeter()
-    for update in range(start_update, config.num_updates):
-        t_roll = time.perf_counter()
-        rollout.time_env = rollout.time_policy = 0.0
-        meter.busy_elsewhere()  # from here: what else ran during the rollout
-        with torch_threads(hardware.rollout_threads):
-            finished, info, last_value = rollout.collect(policy, storage, generator)
-        threads = hardware.learner_threads(meter.busy_elsewhere())
-        with torch_threads(threads):
-            t_bonus = time.perf_counter()
-            transitions = storage.transitions()
-            raw_bonus = bonus.compute(transitions)
-            scaled = (normalizer(raw_bonus, storage.dones) if config.normalize_bonus and config.bonus != "none"
-                      else raw_bonus)
-            advantages, returns = advantages_and_returns(storage, config.coef * scaled, last_value, ppo)
-            synchronize(device)
-            t_ppo = time.perf_counter()
-            batch = PPOBatch(storage.x, transitions.actions, storage.on_device("logprobs"), storage.on_device("values"),
-                             advantages, returns, transitions.episode_start, storage.hidden)
-            stats = ppo_update(policy, optimizer, batch, ppo, ppo.clip_at(update / config.num_updates), generator)
-            synchronize(device)
-            t_update = time.perf_counter()
-            bonus_metrics = bonus.update(transitions)
-            synchronize(device)
-            t_end = time.perf_counter()
+    done = start_update
+    with StopOnInterrupt() as stop:
+        for update in range(start_update, config.num_updates):
+            t_roll = time.perf_counter()
+            rollout.time_env = rollout.time_policy = 0.0
+            meter.busy_elsewhere()  # from here: what else ran during the rollout
+            with torch_threads(hardware.rollout_threads):
+                finished, info, last_value = rollout.collect(policy, storage, generator)
+            threads = hardware.learner_threads(meter.busy_elsewhere())
+            with torch_threads(threads):
+                t_bonus = time.perf_counter()
+                transitions = storage.transitions()
+                raw_bonus = bonus.compute(transitions)
+                scaled = (normalizer(raw_bonus, storage.dones) if config.normalize_bonus and config.bonus != "none"
+                          else raw_bonus)
+                advantages, returns = advantages_and_returns(storage, config.coef * scaled, last_value, ppo)
+                synchronize(device)
+                t_ppo = time.perf_counter()
+                batch = PPOBatch(storage.x, transitions.actions, storage.on_device("logprobs"), storage.on_device("values"),
+                                 advantages, returns, transitions.episode_start, storage.hidden)
+                stats = ppo_update(policy, optimizer, batch, ppo, ppo.clip_at(update / config.num_updates), generator)
+                synchronize(device)
+                t_update = time.perf_counter()
+                bonus_metrics = bonus.update(transitions)
+                synchronize(device)
+                t_end = time.perf_counter()
 
-        global_step += config.num_envs * ppo.num_steps
-        bar.update(config.num_envs * ppo.num_steps)
-        sps = (global_step - steps0) / (t_end - t0)
-        row = {
-            "update": update + 1, "global_step": global_step, "sps": round(sps, 1),
-            **{k: round(v, 6) for k, v in stats.items()},
-            "episodes": len(finished),
-            "episode_coverage": round(float(np.mean([c for c, _ in finished])), 4) if finished else float("nan"),
-            "episode_explored_m2": round(float(np.mean([m for _, m in finished])), 3) if finished else float("nan"),
-            "coverage_now": round(float(np.mean(info["coverage"])), 4),
-            "extrinsic_reward_mean": round(storage.rewards.mean().item(), 6),  # 0 in reward-free runs
-            "bonus_raw_mean": round(raw_bonus.mean().item(), 6),
-            "bonus_turn_vs_forward": round(turn_vs_forward(raw_bonus, transitions.actions), 4),
-            "bonus_reward_mean": round((config.coef * scaled).mean().item(), 6),
-            **{f"bonus_{k}": round(v, 6) for k, v in bonus.stats().items()},
-            **{f"bonus_{k}": round(v, 6) for k, v in bonus_metrics.items()},
-            "time_rollout_s": round(t_bonus - t_roll, 3), "time_rollout_env_s": round(rollout.time_env, 3),
-            "time_rollout_policy_s": round(rollout.time_policy, 3), "time_bonus_compute_s": round(t_ppo - t_bonus, 3),
-            "time_ppo_s": round(t_update - t_ppo, 3), "time_bonus_update_s": round(t_end - t_update, 3),
-            "torch_threads": threads,
-        }
-        log.log(row)
-        bar.set_postfix(sps=f"{sps:.0f}", cov=f"{row['coverage_now']:.2f}")
-        keep = update + 1 in config.keep_checkpoints
-        if (update + 1) % config.checkpoint_every == 0 or update + 1 == config.num_updates or keep:
-            checkpoint = {
-                "policy": policy.state_dict(), "optimizer": optimizer.state_dict(), "bonus": bonus.state_dict(),
-                "normalizer": normalizer.state_dict(), "generator": generator.get_state(),
-                "update": update + 1, "global_step": global_step, "config": config.to_json(),
-                "num_actions": num_actions,
+            global_step += config.num_envs * ppo.num_steps
+            bar.update(config.num_envs * ppo.num_steps)
+            sps = (global_step - steps0) / (t_end - t0)
+            row = {
+                "update": update + 1, "global_step": global_step, "sps": round(sps, 1),
+                **{k: round(v, 6) for k, v in stats.items()},
+                "episodes": len(finished),
+                "episode_coverage": round(float(np.mean([c for c, _ in finished])), 4) if finished else float("nan"),
+                "episode_explored_m2": round(float(np.mean([m for _, m in finished])), 3) if finished else float("nan"),
+                "coverage_now": round(float(np.mean(info["coverage"])), 4),
+                "extrinsic_reward_mean": round(storage.rewards.mean().item(), 6),  # 0 in reward-free runs
+                "bonus_raw_mean": round(raw_bonus.mean().item(), 6),
+                "bonus_turn_vs_forward": round(turn_vs_forward(raw_bonus, transitions.actions), 4),
+                "bonus_reward_mean": round((config.coef * scaled).mean().item(), 6),
+                **{f"bonus_{k}": round(v, 6) for k, v in bonus.stats().items()},
+                **{f"bonus_{k}": round(v, 6) for k, v in bonus_metrics.items()},
+                "time_rollout_s": round(t_bonus - t_roll, 3), "time_rollout_env_s": round(rollout.time_env, 3),
+                "time_rollout_policy_s": round(rollout.time_policy, 3), "time_bonus_compute_s": round(t_ppo - t_bonus, 3),
+                "time_ppo_s": round(t_update - t_ppo, 3), "time_bonus_update_s": round(t_end - t_update, 3),
+                "torch_threads": threads,
             }
-            last = update + 1 == config.num_updates
-            bulky = {} if last else bonus.bulky_state()
-            if bulky:  # first, so a checkpoint never lacks the bulky state it names
-                save_atomic(bulky, bulky_checkpoint(out, update + 1))
-            save_atomic(checkpoint, ckpt_path)
-            for stale in out.glob("bonus_bulky_u*.pt"):
-                if last or stale != bulky_checkpoint(out, update + 1):
-                    stale.unlink()
-            if keep:
-                save_atomic(checkpoint, kept_checkpoint(out, update + 1))
+            log.log(row)
+            bar.set_postfix(sps=f"{sps:.0f}", cov=f"{row['coverage_now']:.2f}")
+            keep = update + 1 in config.keep_checkpoints
+            if (update + 1) % config.checkpoint_every == 0 or update + 1 == config.num_updates or keep or stop.requested:
+                checkpoint = {
+                    "policy": policy.state_dict(), "optimizer": optimizer.state_dict(), "bonus": bonus.state_dict(),
+                    "normalizer": normalizer.state_dict(), "generator": generator.get_state(),
+                    "update": update + 1, "global_step": global_step, "config": config.to_json(),
+                    "num_actions": num_actions,
+                }
+                last = update + 1 == config.num_updates
+                bulky = {} if last else bonus.bulky_state()
+                if bulky:  # first, so a checkpoint never lacks the bulky state it names
+                    save_atomic(bulky, bulky_checkpoint(out, update + 1))
+                save_atomic(checkpoint, ckpt_path)
+                for stale in out.glob("bonus_bulky_u*.pt"):
+                    if last or stale != bulky_checkpoint(out, update + 1):
+                        stale.unlink()
+                if keep:
+                    save_atomic(checkpoint, kept_checkpoint(out, update + 1))
+            done = update + 1
+            if stop.requested:
+                break
     bar.close()
     log.close()
+    if done < config.num_updates:
+        raise TrainingInterrupted(f"interrupted after update {done} of {config.num_updates}: checkpoint written to "
+                                  f"{ckpt_path}; continue with the same command and --resume")
     return ckpt_path
