@@ -19,8 +19,8 @@ def _xyz(text: str) -> np.ndarray:
         values = [float(v) for v in text.split(",")]
     except ValueError:
         raise ConfigError(f"--position must be X,Y,Z in metres, got {text!r}") from None
-    if len(values) != 3:
-        raise ConfigError(f"--position must be X,Y,Z in metres, got {text!r}")
+    if len(values) != 3 or not np.all(np.isfinite(values)):
+        raise ConfigError(f"--position must be three finite numbers X,Y,Z in metres, got {text!r}")
     return np.array(values)
 
 
@@ -133,13 +133,17 @@ def cmd_render(args) -> int:
     from eme_nav.render.camera import CameraConfig
     from eme_nav.viz.topdown import colorize_depth, colorize_ids, write_png
 
+    if not np.isfinite(args.yaw):
+        raise ConfigError(f"--yaw must be a finite angle in degrees, got {args.yaw}")
+    position = None if args.position is None else _xyz(args.position)  # checked before the scene loads
     camera = CameraConfig(width=args.width, height=args.height, hfov=args.hfov, sensor_height=args.sensor_height)
     world = _world(args, camera=camera)
     rng = np.random.default_rng(args.seed)
-    if args.position is None:
+    if position is None:
         position = world.navmap.sample_navigable_point(rng)
-    else:
-        position = _xyz(args.position)
+    elif not args.free_camera and not world.navmap.is_navigable(position):
+        raise ConfigError(f"--position {args.position} is not on the navigable floor of {world.scene.path} (an agent could "
+                          "not stand there; `eme-nav topdown` shows the floor): pass --free-camera to render from it anyway")
     views = world.renderer.render(position[None], np.array([args.yaw]))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -494,6 +498,8 @@ def build_parser() -> argparse.ArgumentParser:
     ren.add_argument("--position", help="X,Y,Z of the agent's base (default: a sampled navigable point)")
     ren._negative_number_matcher = re.compile(r"^-\.?\d")  # `--position -1.5,2,0`: argparse took it for an option
     ren.add_argument("--yaw", type=float, default=0.0, help="heading in degrees, 0 = +X, counter-clockwise")
+    ren.add_argument("--free-camera", action="store_true",
+                     help="allow a --position off the navigable floor (inside furniture, outside the house)")
     ren.add_argument("--width", type=int, default=128)
     ren.add_argument("--height", type=int, default=128)
     ren.add_argument("--hfov", type=float, default=90.0)

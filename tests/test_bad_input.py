@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import trimesh
@@ -239,11 +241,21 @@ def test_start_not_finite(env):
         env.reset(options={"position": [float("nan"), 0.0, 0.0]})
 
 
-def test_rendering_off_map_is_allowed(tmp_path, capsys, aws_collision):
-    code = main(["render", str(aws_collision), "--position", "100,100,0", "--width", "8", "--height", "8",
-                 "--out", str(tmp_path / "r")])
+def test_rendering_off_map_needs_free_camera(tmp_path, capsys, aws_collision):
+    argv = ["render", str(aws_collision), "--position", "100,100,0", "--width", "8", "--height", "8",
+            "--out", str(tmp_path / "r")]
+    cli_fails(capsys, argv, "--free-camera")
+    assert not (tmp_path / "r").exists()
+    code = main([*argv, "--free-camera"])
     assert code == 0, capsys.readouterr().err
-    assert (tmp_path / "r" / "pose.json").is_file()
+    pose = json.loads((tmp_path / "r" / "pose.json").read_text())
+    assert pose["navigable"] is False
+
+
+@pytest.mark.parametrize("argv", [["--position", "nan,0,0"], ["--position", "0,inf,0"], ["--yaw", "nan"]])
+def test_non_finite_poses_are_refused(tmp_path, capsys, aws_collision, argv):
+    cli_fails(capsys, ["render", str(aws_collision), "--out", str(tmp_path / "r"), *argv], argv[0])
+    assert not (tmp_path / "r").exists()
 
 
 @pytest.mark.parametrize("action", [7, -1, 3, 1.5])
