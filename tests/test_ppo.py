@@ -206,6 +206,16 @@ def test_bad_ppo_and_train_configs():
         TrainConfig(bonus="curiosity")
     with pytest.raises(ConfigError, match="one rollout"):
         TrainConfig(total_steps=10)
+    with pytest.raises(ConfigError, match=r"--lr = -1.0 is out of range: it must be a finite number > 0"):
+        PPOConfig(lr=-1.0)
+    with pytest.raises(ConfigError, match="--lr"):
+        PPOConfig(lr=float("nan"))
+    with pytest.raises(ConfigError, match="--envs must be >= 1"):
+        TrainConfig(num_envs=0)
+    with pytest.raises(ConfigError, match="--checkpoint-every must be >= 1"):
+        TrainConfig(checkpoint_every=0)
+    with pytest.raises(ConfigError, match="--minibatches 1000 is more than the 256 steps .* at most 256"):
+        TrainConfig(num_envs=2, ppo=PPOConfig(num_minibatches=1000))
 
 
 def test_obs_to_tensor_scales_and_orders_channels():

@@ -21,7 +21,7 @@ from eme_nav.errors import ConfigError
 from eme_nav.scene.catalog import list_scenes
 from eme_nav.training.evaluate import PolicyAgent, evaluate
 from eme_nav.training.train import TrainConfig, train, write_json_atomic
-from eme_nav.viz.plots import plot_curves
+from eme_nav.viz.plots import plot_curves, plot_interval_curves
 from eme_nav.viz.topdown import colorize_depth, colorize_ids, write_png
 
 
@@ -53,9 +53,20 @@ def run_demo(out: Path, train_steps: int = 16_384, episodes: int = 2, seed: int 
     plot_curves(curves, out / "coverage.png", "step", "coverage ratio", f"coverage on unseen {test_scene.parent.name}")
     with (out / "run" / "metrics.csv").open() as f:
         rows = list(csv.DictReader(f))
-    plot_curves({"running episodes": np.array([[float(r["coverage_now"]) for r in rows]])}, out / "training.png",
-                "environment steps", "coverage ratio", "EME training (train split)",
-                x={"running episodes": np.array([int(r["global_step"]) for r in rows])})
+    ended = [r for r in rows if r["episode_coverage"] not in ("", "nan")]  # updates in which episodes finished
+    if ended:
+        steps = np.array([int(r["global_step"]) for r in ended])
+        mean = np.array([float(r["episode_coverage"]) for r in ended])
+        std = np.array([float(r["episode_coverage_std"]) for r in ended])
+        plot_interval_curves({"finished training episodes (mean, band ± 1 std over the envs)": (steps, mean, mean - std,
+                                                                                                 mean + std)},
+                             out / "training.png", "environment steps", "coverage ratio at the episode's end",
+                             f"EME training on the train split ({train_steps:,} steps)")
+    else:  # a run shorter than one episode: what the episodes in progress have covered so far
+        plot_curves({"episodes in progress (none has finished yet)": np.array([[float(r["coverage_now"]) for r in rows]])},
+                    out / "training.png", "environment steps", "coverage ratio so far",
+                    f"EME training on the train split ({train_steps:,} steps)",
+                    x={"episodes in progress (none has finished yet)": np.array([int(r["global_step"]) for r in rows])})
     first_map = sorted((out / "eval_eme" / "maps").glob("*.png"))[0]
     shutil.copyfile(first_map, out / "topdown.png")
     summary = {

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from eme_nav.errors import ConfigError
@@ -46,16 +47,25 @@ class PPOConfig:
     normalize_advantages: bool = True
 
     def __post_init__(self) -> None:
+        # field: (in range, the command line's flag where it has one, the valid range)
         checks = {
-            "num_steps": self.num_steps >= 1, "gamma": 0 <= self.gamma <= 1, "gae_lambda": 0 <= self.gae_lambda <= 1,
-            "clip": self.clip > 0, "epochs": self.epochs >= 1, "num_minibatches": self.num_minibatches >= 1,
-            "lr": self.lr > 0, "eps": self.eps > 0, "max_grad_norm": self.max_grad_norm > 0,
-            "value_coef": self.value_coef >= 0, "entropy_coef": self.entropy_coef >= 0,
-            "sequence_length": self.sequence_length >= 1,
+            "num_steps": (self.num_steps >= 1, "--rollout-steps", ">= 1"),
+            "gamma": (0 <= self.gamma <= 1, None, "in [0, 1]"),
+            "gae_lambda": (0 <= self.gae_lambda <= 1, None, "in [0, 1]"),
+            "clip": (self.clip > 0, "--clip", "> 0"),
+            "epochs": (self.epochs >= 1, "--epochs", ">= 1"),
+            "num_minibatches": (self.num_minibatches >= 1, "--minibatches", ">= 1"),
+            "lr": (self.lr > 0 and math.isfinite(self.lr), "--lr", "a finite number > 0"),
+            "eps": (self.eps > 0, None, "> 0"),
+            "max_grad_norm": (self.max_grad_norm > 0, None, "> 0"),
+            "value_coef": (self.value_coef >= 0, None, ">= 0"),
+            "entropy_coef": (self.entropy_coef >= 0 and math.isfinite(self.entropy_coef), "--entropy-coef",
+                             "a finite number >= 0"),
+            "sequence_length": (self.sequence_length >= 1, None, ">= 1"),
         }
-        for name, ok in checks.items():
+        for name, (ok, flag, valid) in checks.items():
             if not ok:
-                raise ConfigError(f"PPOConfig.{name}={getattr(self, name)!r} is out of range")
+                raise ConfigError(f"{flag or 'PPOConfig.' + name} = {getattr(self, name)!r} is out of range: it must be {valid}")
 
     def clip_at(self, progress: float) -> float:
         """The clip after ``progress`` (0..1) of training."""

@@ -102,8 +102,14 @@ class TrainConfig:
             raise ConfigError(
                 f"total_steps={self.total_steps} is less than one rollout ({self.num_envs} envs x {self.ppo.num_steps} steps)"
             )
-        if self.num_envs < 1 or self.checkpoint_every < 1:
-            raise ConfigError("num_envs and checkpoint_every must be >= 1")
+        if self.num_envs < 1:
+            raise ConfigError(f"--envs must be >= 1, got {self.num_envs}")
+        if self.checkpoint_every < 1:
+            raise ConfigError(f"--checkpoint-every must be >= 1, got {self.checkpoint_every}")
+        batch = self.num_envs * self.ppo.num_steps
+        if self.ppo.num_minibatches > batch:
+            raise ConfigError(f"--minibatches {self.ppo.num_minibatches} is more than the {batch} steps of a rollout "
+                              f"({self.num_envs} envs x {self.ppo.num_steps}): use at most {batch}")
         if self.bonus_options:
             check_bonus_options(self.bonus, self.bonus_options)
 
@@ -481,6 +487,7 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
                 **{k: round(v, 6) for k, v in stats.items()},
                 "episodes": len(finished),
                 "episode_coverage": round(float(np.mean([c for c, _ in finished])), 4) if finished else float("nan"),
+                "episode_coverage_std": round(float(np.std([c for c, _ in finished])), 4) if finished else float("nan"),
                 "episode_explored_m2": round(float(np.mean([m for _, m in finished])), 3) if finished else float("nan"),
                 "coverage_now": round(float(np.mean(info["coverage"])), 4),
                 "extrinsic_reward_mean": round(storage.rewards.mean().item(), 6),  # 0 in reward-free runs
