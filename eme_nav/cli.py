@@ -311,6 +311,8 @@ def cmd_view(args) -> int:
 def cmd_bench_render(args) -> int:
     from eme_nav.jobs.bench_render import bench_render
 
+    if args.envs < 1:
+        raise ConfigError(f"--envs must be >= 1, got {args.envs}")
     result = bench_render(args.scene, envs=args.envs, sizes=tuple(args.sizes), seconds=args.seconds, seed=args.seed)
     print(json.dumps(result, indent=2) if args.json else result["table"])
     return 0
@@ -393,6 +395,11 @@ def cmd_generate(args) -> int:
 
     out = Path(args.out)
     start = time.perf_counter()
+    if args.seed < 0:
+        raise ConfigError(f"--seed must be >= 0, got {args.seed}")
+    if args.splits and args.check and not (out / "manifest.json").is_file():
+        raise ConfigError(f"--check: {out} has no manifest.json; it verifies splits written by "
+                          f"`eme-nav generate --splits --out {out}` (the shipped ones: --out scenes)")
     if args.splits and args.check:
         problems = check_splits(out)
         for p in problems:
@@ -692,12 +699,30 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+OUT_IS_A_FILE = {"topdown", "record"}  # the commands whose --out names a file; every other --out is a folder
+
+
+def check_outputs(args) -> None:
+    """Refuse an output path of the wrong kind before any work starts (not after an hour of it)."""
+    out = getattr(args, "out", None)
+    if out is not None:
+        path = Path(out)
+        if args.command in OUT_IS_A_FILE and path.is_dir():
+            raise ConfigError(f"--out {path} is a folder: name the file to write, e.g. {path / 'out.png'}")
+        if args.command not in OUT_IS_A_FILE and path.exists() and not path.is_dir():
+            raise ConfigError(f"--out {path} is a file: give a folder (it is created when missing)")
+    rerun = getattr(args, "rerun", None)
+    if rerun is not None and Path(rerun).is_dir():
+        raise ConfigError(f"--rerun {rerun} is a folder: name the recording to write, e.g. {Path(rerun) / 'eval.rrd'}")
+
+
 def main(argv: list[str] | None = None) -> int:
     from eme_nav.errors import TrainingInterrupted
 
     argv = sys.argv[1:] if argv is None else argv
     args = build_parser().parse_args(argv)
     try:
+        check_outputs(args)
         return int(args.func(args) or 0)
     except TrainingInterrupted as exc:
         again = [a for a in argv if a not in ("--resume", "--overwrite")]

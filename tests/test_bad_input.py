@@ -311,3 +311,28 @@ def test_errors_are_typed():
 ])
 def test_bad_cli_values(tmp_path, capsys, aws_collision, argv, fragment):
     cli_fails(capsys, ["render", str(aws_collision), "--out", str(tmp_path / "o"), *argv], fragment)
+
+
+@pytest.mark.parametrize("kind,argv,fragment", [
+    ("file", ["render", "scenes/test/test_000"], "is a file: give a folder"),
+    ("file", ["train", "--bonus", "none"], "is a file: give a folder"),
+    ("file", ["eval", "--agent", "random"], "is a file: give a folder"),
+    ("dir", ["topdown", "scenes/test/test_000"], "is a folder: name the file"),
+    ("dir", ["record", "--scene", "scenes/test/test_000", "--agent", "random"], "is a folder: name the file"),
+])
+def test_an_output_of_the_wrong_kind_is_refused_before_any_work(tmp_path, capsys, kind, argv, fragment):
+    target = tmp_path / "target"
+    target.mkdir() if kind == "dir" else target.write_text("mine")
+    cli_fails(capsys, [*argv, "--out", str(target)], "--out", fragment)
+    assert target.is_dir() if kind == "dir" else target.read_text() == "mine"
+
+
+@pytest.mark.parametrize("argv,fragment", [
+    (["bench", "render", "scenes/test/test_000", "--envs", "0"], "--envs must be >= 1"),
+    (["generate", "--seed", "-1"], "--seed must be >= 0"),
+    (["generate", "--splits", "--check"], "has no manifest.json"),
+])
+def test_more_bad_values_end_in_one_line(tmp_path, capsys, argv, fragment):
+    if "generate" in argv:
+        argv = [*argv, "--out", str(tmp_path / "g")]
+    cli_fails(capsys, argv, fragment)
