@@ -16,7 +16,7 @@ extra non-tensor state goes through ``get_extra_state``/``set_extra_state``.
 :class:`LearnedBonus` is everything a bonus with networks shares, so that a new one is only its
 maths: construction under its own seed, one CPU random generator (the same draws on every
 device), the optimizer step, checkpointing of optimizer and generator, no-grad evaluation in
-chunks, the rollout's successor states, and values computed in ``compute`` kept for ``update``.
+chunks and the rollout's successor states.
 Device, memory format and precision come from :func:`eme_nav.rl.hardware.place`, like the policy's.
 """
 
@@ -91,7 +91,6 @@ class LearnedBonus(Bonus):
         self.generator = torch.Generator().manual_seed(seed)
         self.optimizer: torch.optim.Optimizer | None = None
         self._stats: dict[str, float] = {}
-        self._kept: tuple[Transitions, dict[str, torch.Tensor]] | None = None
 
     @contextmanager
     def seeded(self) -> Iterator[None]:
@@ -126,16 +125,6 @@ class LearnedBonus(Bonus):
         own = batch.own_successors()
         nxt[own] = self.chunked(fn, batch.next_x[own])
         return now, nxt
-
-    def keep(self, batch: Transitions, **values: torch.Tensor) -> None:
-        """Keep values ``compute`` worked out for ``batch`` (flat, ``(T*N, ...)``), for ``update``."""
-        self._kept = (batch, values)
-
-    def kept(self, batch: Transitions, name: str) -> torch.Tensor | None:
-        """A value kept by the last ``compute`` of this very batch, else None."""
-        if self._kept is None or self._kept[0] is not batch:
-            return None
-        return self._kept[1].get(name)
 
     def _record(self, terms: dict[str, torch.Tensor], **extra: float) -> dict[str, torch.Tensor]:
         """Log the mean of every term, the bonus's max and ``extra``; returns ``terms``."""
