@@ -8,7 +8,8 @@ cd /work/h2h-code  # the code frozen at ee7988d (a git worktree), so main can mo
 export PYTHONPATH=/work/h2h-code
 E="/work/main/.venv/bin/python -m eme_nav.cli"
 SHARED="../shared/scenes/aws_small_house ../shared/scenes/willowgarage"
-ALL=eme,eme-static,eme-ep,icm,rnd,ride,ride-noep,noveld,noveld-noep,e3b,liberty,random,frontier
+# the head-to-head's methods; the episodic-term ablations (ride-noep, noveld-noep) run at 3 seeds in step 4
+ALL=eme,eme-static,eme-ep,icm,rnd,ride,noveld,e3b,liberty,random,frontier
 COMMON="--steps 51200 --workers 2 --sps-rounds 0 --quiet"
 # 1. the head-to-head, reward-free, 5 seeds, clean training; every method also on the two real scans
 $E bench explore --methods $ALL --seeds 5 $COMMON --extra-test-scenes $SHARED --out /work/main/runs/h2h/clean
@@ -21,6 +22,7 @@ $E bench explore --methods eme,eme-static,eme-ep,noveld,e3b,random --seeds 3 --s
 #    only); EME with the feed-forward policy; the baselines at their Table 9 coefficients
 $E bench explore --methods eme,random --seeds 3 $COMMON --bonus-option updates=4 --bonus-option replay=1024 \
     --out /work/main/runs/h2h/ablate_metric
+$E bench explore --methods ride-noep,noveld-noep,random --seeds 3 $COMMON --out /work/main/runs/h2h/ablate_noep
 $E bench explore --methods eme,noveld,random --seeds 3 $COMMON --feed-forward --out /work/main/runs/h2h/ablate_feedforward
 $E bench explore --methods rnd,ride,e3b,random --seeds 3 $COMMON --bonus-coef 0.1 --out /work/main/runs/h2h/ablate_coef_0.1
 $E bench explore --methods icm,random --seeds 3 $COMMON --bonus-coef 0.005 --out /work/main/runs/h2h/ablate_coef_0.005
