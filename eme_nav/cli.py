@@ -119,19 +119,22 @@ def cmd_scene_info(args) -> int:
 
 
 def cmd_topdown(args) -> int:
-    from eme_nav.viz.topdown import topdown_image, write_png
+    from eme_nav.viz.plots import save_figure
+    from eme_nav.viz.topdown import map_figure
 
     world = _world(args)
     for s in world.navmap.storeys:
         out = Path(args.out) if len(world.navmap.storeys) == 1 else Path(args.out).with_stem(f"{Path(args.out).stem}_storey{s.index}")
-        write_png(out, topdown_image(world.navmap, s.index))
+        save_figure(map_figure(world.navmap, s.index, Path(world.scene.path).stem), out)
         print(f"wrote {out} (storey {s.index}, {s.area_m2:.1f} m² navigable)")
     return 0
 
 
 def cmd_render(args) -> int:
     from eme_nav.render.camera import CameraConfig
-    from eme_nav.viz.topdown import colorize_depth, colorize_ids, write_png
+    from eme_nav.viz.plots import save_figure
+    from eme_nav.viz.topdown import write_png
+    from eme_nav.viz.views import depth_figure, semantic_figure
 
     if not np.isfinite(args.yaw):
         raise ConfigError(f"--yaw must be a finite angle in degrees, got {args.yaw}")
@@ -149,10 +152,12 @@ def cmd_render(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     write_png(out / "rgb.png", views.rgb[0])
     np.save(out / "depth.npy", views.depth[0])
-    write_png(out / "depth.png", colorize_depth(views.depth[0], camera.max_depth))
+    where = f"{Path(world.scene.path).stem}\nfrom ({', '.join(f'{v:.2f}' for v in position)}) m, yaw {args.yaw:g}°"
+    save_figure(depth_figure(views.depth[0], camera.max_depth, f"depth\n{where}"), out / "depth.png")
     np.save(out / "semantic.npy", views.instance[0])
     np.save(out / "category.npy", views.category[0])
-    write_png(out / "semantic.png", colorize_ids(views.instance[0]))
+    save_figure(semantic_figure(views.category[0], world.scene.category_names, f"semantic categories\n{where}"),
+                out / "semantic.png")
     pose = {
         "scene": str(world.scene.path),
         "position": [float(v) for v in position],
@@ -192,6 +197,7 @@ def cmd_train(args) -> int:
     from eme_nav.training.train import TrainConfig, train
 
     from eme_nav.rl.config import PPOConfig
+    from eme_nav.rl.distributed import process_rank
 
     config = TrainConfig(scenes=args.scenes, bonus=args.bonus, total_steps=args.steps, num_envs=args.envs, seed=args.seed,
                          resolution=args.resolution, semantic=args.semantic, recurrent=args.recurrent, reward=args.reward,
@@ -201,7 +207,8 @@ def cmd_train(args) -> int:
                                        epochs=args.epochs, num_minibatches=args.minibatches, clip=args.clip))
     ckpt = train(config, args.out, resume=args.resume, progress=not args.quiet, hardware=_hardware(args),
                  overwrite=args.overwrite)
-    print(f"wrote {ckpt}, {Path(args.out) / 'metrics.csv'}, {Path(args.out) / 'config.json'}, TensorBoard logs in {Path(args.out) / 'tb'}")
+    if process_rank() == 0:  # under torchrun rank 0 wrote the run; the others stay quiet
+        print(f"wrote {ckpt}, {Path(args.out) / 'metrics.csv'}, {Path(args.out) / 'config.json'}, TensorBoard logs in {Path(args.out) / 'tb'}")
     return 0
 
 
@@ -330,6 +337,17 @@ def cmd_bench_train(args) -> int:
     return 0
 
 
+def cmd_bench_distributed(args) -> int:
+    from eme_nav.jobs.bench_distributed import DistributedBenchConfig, bench_distributed
+
+    config = DistributedBenchConfig(ranks=tuple(args.ranks), envs=args.envs, threads=args.threads,
+                                    bonuses=tuple(args.bonuses), updates=args.updates, rounds=args.rounds,
+                                    scenes=args.scenes, resolution=args.resolution, seed=args.seed)
+    result = bench_distributed(config, progress=not args.quiet)
+    print(json.dumps(result, indent=2) if args.json else result["table"])
+    return 0
+
+
 def cmd_bench_learner(args) -> int:
     from eme_nav.jobs.bench_learner import bench_learner
 
@@ -420,11 +438,21 @@ def cmd_generate(args) -> int:
 # ----------------------------------------------------------------------------- parser
 
 
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Adds ``(default: X)`` unless the help already says what the default is, or there is none."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if "default" in text or action.default is None or action.default is argparse.SUPPRESS:
+            return text
+        return super()._get_help_string(action)
+
+
 class _Parser(argparse.ArgumentParser):
     """Every (sub)command's help shows each option's default."""
 
     def __init__(self, *args, **kwargs):
-        kwargs.setdefault("formatter_class", argparse.ArgumentDefaultsHelpFormatter)
+        kwargs.setdefault("formatter_class", _HelpFormatter)
         super().__init__(*args, **kwargs)
 
 
@@ -450,7 +478,7 @@ _HELP = {
     ("demo", "--train-steps"): "training steps of the demo's EME agent",
     ("demo", "--out"): "the folder for the demo's pictures, run and evaluations",
     ("train", "--out"): "the run's folder (config, metrics, TensorBoard logs, checkpoints)",
-    ("eval", "--checkpoint"): "a trained run's checkpoint, RUN/ckpt.pt",
+    ("eval", "--checkpoint"): "a trained run: its folder RUN or its checkpoint RUN/ckpt.pt",
     ("eval", "--agent"): "a reference agent instead of a checkpoint",
     ("eval", "--scenes"): "a split name (test), a folder of scenes or a scene",
     ("eval", "--seed"): "seeds the start poses and the policy's action draws",
@@ -641,6 +669,20 @@ def build_parser() -> argparse.ArgumentParser:
     _add_hardware_args(bt)
     bt.set_defaults(func=cmd_bench_train)
 
+    bd = bench.add_parser("distributed", help="steps/s of one process against DD-PPO ranks (torchrun), same total envs")
+    bd.add_argument("--ranks", nargs="+", type=int, default=[1, 2], help="rank counts compared (1: a plain process)")
+    bd.add_argument("--envs", type=int, default=8, help="total environments, divided across the ranks")
+    bd.add_argument("--threads", type=int, default=2, help="total learner torch threads, divided across the ranks")
+    bd.add_argument("--bonuses", nargs="+", default=["none", "eme"], help="bonuses measured (none: plain PPO)")
+    bd.add_argument("--updates", type=int, default=3, help="timed updates per run (one warm-up update more)")
+    bd.add_argument("--rounds", type=int, default=2, help="interleaved repetitions of every variant")
+    bd.add_argument("--scenes", default="train")
+    bd.add_argument("--resolution", type=int, default=64)
+    bd.add_argument("--seed", type=int, default=0)
+    bd.add_argument("--json", action="store_true")
+    bd.add_argument("--quiet", action="store_true")
+    bd.set_defaults(func=cmd_bench_distributed)
+
     bl = bench.add_parser("learner", help="the learner's kernels side by side with the alternatives they were chosen over")
     bl.add_argument("--envs", type=int, default=8)
     bl.add_argument("--resolution", type=int, default=64)
@@ -716,6 +758,22 @@ def check_outputs(args) -> None:
         raise ConfigError(f"--rerun {rerun} is a folder: name the recording to write, e.g. {Path(rerun) / 'eval.rrd'}")
 
 
+# the flag that sets a config field, where its name differs (per command where commands differ)
+_FLAG_OF_FIELD = {"resolution": "--resolution", "max_steps": "--steps", "total_steps": "--steps", "unit_scale": "--scale", "up_axis": "--up",
+                  "width": "--resolution", "height": "--resolution", "hfov": "--hfov", "sensor_height": "--sensor-height"}
+_FLAG_OF_FIELD_IN = {"render": {"width": "--width", "height": "--height"},
+                     "train": {"max_steps": "--episode-steps"}, "bench explore": {"max_steps": "--episode-steps"}}
+
+
+def _user_message(exc: EmeNavError, args: argparse.Namespace) -> str:
+    """The error in the command line's words: a config field becomes the flag that sets it."""
+    if not (isinstance(exc, ConfigError) and exc.field):
+        return str(exc)
+    command = " ".join(filter(None, (args.command, getattr(args, "bench_command", None))))
+    flag = _FLAG_OF_FIELD_IN.get(command, {}).get(exc.field) or _FLAG_OF_FIELD.get(exc.field, exc.field)
+    return f"{flag} {exc.detail}"
+
+
 def main(argv: list[str] | None = None) -> int:
     from eme_nav.errors import TrainingInterrupted
 
@@ -725,11 +783,15 @@ def main(argv: list[str] | None = None) -> int:
         check_outputs(args)
         return int(args.func(args) or 0)
     except TrainingInterrupted as exc:
-        again = [a for a in argv if a not in ("--resume", "--overwrite")]
-        print(f"eme-nav: {exc}:\n  eme-nav {' '.join(again)} --resume", file=sys.stderr)
+        from eme_nav.rl.distributed import launched_by_torchrun, process_rank
+
+        again = " ".join([a for a in argv if a not in ("--resume", "--overwrite")] + ["--resume"])
+        if process_rank() == 0:  # one message for the whole run
+            launcher = "torchrun <the same torchrun options> -m eme_nav" if launched_by_torchrun() else "eme-nav"
+            print(f"eme-nav: {exc}:\n  {launcher} {again}", file=sys.stderr)
         return 130
     except EmeNavError as exc:
-        print(f"eme-nav: error: {exc}", file=sys.stderr)
+        print(f"eme-nav: error: {_user_message(exc, args)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("eme-nav: interrupted", file=sys.stderr)

@@ -19,7 +19,16 @@ class NavigationError(EmeNavError):
 
 
 class ConfigError(EmeNavError, ValueError):
-    """A configuration value is out of range or inconsistent."""
+    """A configuration value is out of range or inconsistent.
+
+    ``field`` names the config attribute at fault (``max_steps``, ``width``...), so the CLI can
+    say the flag the user typed instead (``--steps``, ``--resolution``); ``detail`` is the
+    message without that name."""
+
+    def __init__(self, message: str, field: str | None = None):
+        self.field = field
+        self.detail = message
+        super().__init__(f"{field} {message}" if field else message)
 
 
 class ActionError(EmeNavError, ValueError):
@@ -32,3 +41,7 @@ class RecordingError(EmeNavError):
 
 class TrainingInterrupted(EmeNavError):
     """Training stopped on Ctrl-C after writing a checkpoint; ``--resume`` continues it."""
+
+
+class DistributedError(EmeNavError):
+    """A distributed run cannot start or go on (a rank died, the rendezvous failed, world sizes differ)."""

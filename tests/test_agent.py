@@ -133,3 +133,56 @@ def test_same_seed_same_trajectory() -> None:
     m = mover("inner_wall")
     np.testing.assert_array_equal(_walk(m, 3, 4, 100), _walk(m, 3, 4, 100))
     assert not np.array_equal(_walk(m, 3, 4, 100), _walk(m, 4, 4, 100))
+
+
+# ----------------------------------------------------------------------------- start headings
+
+
+@pytest.fixture(scope="module")
+def test_house():
+    from eme_nav.scene.catalog import list_scenes
+    from eme_nav.sim.simulator import World
+    return World.load(list_scenes("test")[0])
+
+
+def _starts(world, clearance: float, n: int, seed: int = 0):
+    from eme_nav.sim.simulator import SimConfig, Simulator
+    sim = Simulator([world], 1, SimConfig(start_clearance=clearance))
+    rng = np.random.default_rng(seed)
+    return [sim.reset_agent(0, 0, rng).state for _ in range(n)]
+
+
+def test_sampled_starts_do_not_face_a_wall_at_arms_length(test_house) -> None:
+    plain = _starts(test_house, 0.0, 60)
+    seen_plain = np.array([test_house.view_clearance(s.position, np.array([s.yaw_deg]))[0] for s in plain])
+    assert (seen_plain < 0.5).any(), "the plain uniform heading faces walls here: the test house no longer tests this"
+    kept = _starts(test_house, 0.5, 60)
+    seen = np.array([test_house.view_clearance(s.position, np.array([s.yaw_deg]))[0] for s in kept])
+    assert (seen >= 0.5).all(), seen.min()
+    # an open first draw is the plain draw, so open starts are those of the uniform heading
+    open_ = seen_plain >= 0.5
+    first_open = int(np.argmin(open_)) if not open_.all() else len(open_)  # up to the first redraw the streams agree
+    assert [s.yaw_deg for s in kept[:first_open]] == [s.yaw_deg for s in plain[:first_open]]
+
+
+def test_a_start_with_no_open_heading_takes_the_most_open_draw(test_house) -> None:
+    position = test_house.navmap.sample_navigable_point(np.random.default_rng(3))
+    yaw = test_house.start_yaw(position, np.random.default_rng(5), clearance=50.0)  # no view is 50 m long
+    draws = np.random.default_rng(5).uniform(0.0, 360.0, 16)  # the same 1 + 15 draws
+    seen = test_house.view_clearance(position, draws)
+    assert yaw == pytest.approx(draws[np.argmax(seen)])
+
+
+def test_view_clearance_is_the_distance_to_the_wall_ahead(tmp_path) -> None:
+    from eme_nav.sim.simulator import World
+    trimesh.util.concatenate(room(-2, -2, 2, 2)).export(tmp_path / "room.ply")
+    world_ = World.load(tmp_path / "room.ply")
+    seen = world_.view_clearance(np.array([1.0, 0.0, 0.0]), np.array([0.0, 180.0]))
+    # facing +X from x = 1 the wall at x = 2 is 1 m ahead, the ±15° rays reach it at 1/cos 15°
+    assert seen[0] == pytest.approx(1.0, abs=0.02) and seen[1] == pytest.approx(3.0, abs=0.02)
+
+
+def test_start_clearance_must_be_a_distance() -> None:
+    from eme_nav.sim.simulator import SimConfig
+    with pytest.raises(ConfigError, match="start_clearance"):
+        SimConfig(start_clearance=-1.0)

@@ -117,5 +117,6 @@ def test_run_episodes_counts_and_orders_results():
 
 def test_frontier_on_the_shared_aws_house(aws_collision):
     env = ExploreVectorEnv(1, [aws_collision], config())
-    cov = {k: run_episodes(cls(), env, 1, seed=0)[0].coverage for k, cls in AGENTS.items()}
+    # three episodes: one random episode's coverage spans 0.13-0.67 here, depending on its start
+    cov = {k: np.mean([r.coverage for r in run_episodes(cls(), env, 3, seed=0)]) for k, cls in AGENTS.items()}
     assert cov["frontier"] >= 0.6 and cov["frontier"] >= 2 * cov["random"], cov

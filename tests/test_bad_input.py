@@ -306,8 +306,10 @@ def test_errors_are_typed():
 
 
 @pytest.mark.parametrize("argv,fragment", [
-    (["--scale", "-1"], "unit_scale"), (["--scale", "abc"], "--scale"), (["--position", "1,2"], "--position"),
-    (["--position", "a,b,c"], "--position"), (["--width", "0"], "width"),
+    (["--scale", "-1"], "--scale must be 'auto' or a positive number"), (["--scale", "abc"], "--scale"),
+    (["--position", "1,2"], "--position"), (["--position", "a,b,c"], "--position"),
+    (["--width", "0"], "--width must be an integer in [1, 4096]"), (["--hfov", "200"], "--hfov must be in [1, 170]"),
+    (["--sensor-height", "9"], "--sensor-height must be in (0, 5]"),
 ])
 def test_bad_cli_values(tmp_path, capsys, aws_collision, argv, fragment):
     cli_fails(capsys, ["render", str(aws_collision), "--out", str(tmp_path / "o"), *argv], fragment)
@@ -336,3 +338,21 @@ def test_more_bad_values_end_in_one_line(tmp_path, capsys, argv, fragment):
     if "generate" in argv:
         argv = [*argv, "--out", str(tmp_path / "g")]
     cli_fails(capsys, argv, fragment)
+
+
+@pytest.mark.parametrize("argv,fragment", [
+    (["eval", "--agent", "random", "--steps", "0"], "--steps (the episode length) must be an integer >= 1, got 0"),
+    (["record", "--scene", "scenes/test/test_000", "--agent", "random", "--steps", "-3"], "--steps (the episode length)"),
+    (["train", "--resolution", "0", "--steps", "2048"], "--resolution must be an integer in [1, 4096]"),
+    (["train", "--episode-steps", "0", "--steps", "2048"], "--episode-steps (the episode length) must be an integer >= 1"),
+    (["train", "--steps", "100"], "--steps 100 is less than one rollout (8 envs x 128 steps = 1024)"),
+    (["bench", "explore", "--methods", "random", "--episode-steps", "0"], "--episode-steps"),
+    (["bench", "explore", "--resolution", "0"], "--resolution must be"),
+    (["topdown", "scenes/test/test_000", "--scale", "0"], "--scale must be"),
+])
+def test_config_errors_name_the_flag_and_nothing_is_written(tmp_path, capsys, argv, fragment):
+    """Config fields (max_steps, width, unit_scale...) reach the user as the flags that set them,
+    and a refused run leaves no files behind (validation comes before any output)."""
+    out = tmp_path / ("out.png" if argv[0] in ("topdown",) else "out.rrd" if argv[0] == "record" else "out")
+    cli_fails(capsys, [*argv, "--out", str(out)], fragment)
+    assert not out.exists()

@@ -72,6 +72,16 @@ def test_topdown_png(tmp_path, capsys, aws_collision):
     assert image.ndim == 3 and image.shape[0] > 50 and image.shape[1] > 50
     assert len(np.unique(image.reshape(-1, image.shape[-1]), axis=0)) >= 2
     assert image.std() > 5
+    # the command wrote the map figure: titled with the scene, a legend, a scale bar (test_viz checks their content)
+    from eme_nav.sim.simulator import World
+    from eme_nav.viz.topdown import map_figure
+    from test_viz import assert_drawn, crop, saved
+
+    fig = map_figure(World.load(aws_collision).navmap, 0, "aws_small_house_collision")
+    expected, boxes = saved(fig, tmp_path / "again.png")
+    np.testing.assert_array_equal(image[..., :3], expected)
+    for name in ("title", "legend0", "scale_bar0", "axes0"):
+        assert_drawn(crop(image[..., :3], boxes[name]), name)
 
 
 def _read_render(folder):
@@ -96,9 +106,32 @@ def test_render_given_pose(tmp_path, capsys, aws_collision):
     cam = pose["camera"]
     assert (cam["width"], cam["height"], cam["hfov"], cam["sensor_height"], cam["max_depth"]) == (40, 30, 90.0, 1.25, 10.0)
     assert cam["intrinsics"][0][0] == pytest.approx(20.0) and cam["intrinsics"][0][2] == pytest.approx(20.0)
-    depth_png = np.asarray(Image.open(out_dir / "depth.png"))
-    sem_png = np.asarray(Image.open(out_dir / "semantic.png"))
-    assert depth_png.shape[:2] == (30, 40) and sem_png.shape[:2] == (30, 40)
+    # depth.png and semantic.png are figures of the arrays saved beside them: the 40 x 30 view shown at
+    # 256 px or more under a title, beside a colour bar in metres / a legend of the categories in view
+    from eme_nav.viz.views import LEGEND_ROWS, MIN_SIDE, depth_figure, semantic_figure
+    from test_viz import assert_drawn, crop, saved
+
+    category = np.load(out_dir / "category.npy")
+    names = {int(k): v for k, v in pose["categories"].items()}
+    title = "depth\nscene\nfrom (x, y, z) m, yaw"  # as many lines as the command's: the layout depends on no more
+    for name, fig in (("depth.png", depth_figure(depth, cam["max_depth"], title)),
+                      ("semantic.png", semantic_figure(category, names, title))):
+        png = np.asarray(Image.open(out_dir / name).convert("RGB"))
+        legend = fig.axes[0].get_legend()
+        labels = [t.get_text() for t in legend.get_texts()] if legend else []
+        expected, boxes = saved(fig, tmp_path / name)
+        assert png.shape == expected.shape
+        r0, r1, c0, c1 = boxes["axes0"]
+        assert c1 - c0 >= MIN_SIDE
+        np.testing.assert_array_equal(png[r0:r1, c0:c1], expected[r0:r1, c0:c1])  # the view itself
+        assert_drawn(png[:r0], f"{name}'s title")
+        if name == "depth.png":
+            assert_drawn(crop(png, boxes["axes1"]), "the colour bar", colours=100)
+        else:
+            assert_drawn(crop(png, boxes["legend0"]), "the category legend")
+            shown = len(np.unique(category))
+            assert len(labels) == min(shown, LEGEND_ROWS)
+            assert shown <= LEGEND_ROWS or labels[-1].startswith(f"{shown - LEGEND_ROWS + 1} more ")
 
 
 def test_render_samples_start_by_seed(tmp_path, capsys, aws_collision):

@@ -17,7 +17,6 @@ import trimesh
 from eme_nav.cli import main
 from eme_nav.rl.ppo import PPOConfig
 from eme_nav.scene.load import load_scene
-from eme_nav.sim.simulator import World
 from eme_nav.training.evaluate import evaluate
 from eme_nav.training.train import TrainConfig, train
 from eme_nav.agents import RandomAgent
@@ -85,15 +84,10 @@ def test_pictures_of_an_evaluation(tmp_path):
                  "--quiet", "--out", str(out), "--rerun", str(tmp_path / "eval.rrd")]) == 0
     assert subprocess.run([*RERUN, "rrd", "verify", str(tmp_path / "eval.rrd")], capture_output=True).returncode == 0
     assert rrd_rows(tmp_path / "eval.rrd")["/world/random/ep0/agent"] == 61
-    # the map: trajectory pixels sit on navigable cells
-    world = World.load("scenes/test/test_001")
-    nav = world.navmap
+    # the map: a figure with the trajectory drawn (test_viz checks its title, legend and scale bar)
     image = cv2.imread(str(out / "maps" / "test_001_ep0.png"))[..., ::-1]
-    scale = image.shape[0] // nav.shape[0]
-    ys, xs = np.nonzero((image == np.array(_PATH[::-1])).all(-1))
-    assert len(ys) > 20
-    rows, cols = nav.shape[0] - 1 - ys // scale, xs // scale
-    assert nav.storeys[0].navigable[rows, cols].mean() > 0.95
+    assert image.shape[0] > 500 and len(np.unique(image.reshape(-1, 3), axis=0)) > 50
+    assert (np.abs(image.astype(int) - _PATH[::-1]).sum(-1) < 30).sum() > 20  # the trajectory is drawn
     # the contact sheet: frames at steps 0, 50 and 60 (the last) at 64 px, enlarged to 128 px
     sheet = cv2.imread(str(out / "sheets" / "test_001_ep0.png"))
     assert sheet.shape[:2] == (128 + LABEL_HEIGHT, 3 * 128)

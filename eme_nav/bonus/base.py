@@ -29,6 +29,7 @@ from typing import Callable, Iterator, Sequence
 import torch
 from torch import nn
 
+from eme_nav.rl.distributed import Group
 from eme_nav.rl.storage import Transitions
 
 
@@ -36,6 +37,7 @@ class Bonus(nn.Module):
     """Base class: subclasses set ``name`` and implement ``terms`` and ``update``."""
 
     name = "bonus"
+    group = Group()  # the DD-PPO ranks (the learner sets it): gradients and shared statistics are reduced over them
 
     def compute(self, batch: Transitions) -> torch.Tensor:
         return self.terms(batch)["bonus"]
@@ -149,8 +151,10 @@ class LearnedBonus(Bonus):
         """One optimizer step on ``loss`` (gradient norm clipped to ``clip`` when given)."""
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
+        params = list(self.parameters()) if params is None else params
+        self.group.average_gradients(params)  # identical steps on every rank
         if clip is not None:
-            nn.utils.clip_grad_norm_(list(self.parameters()) if params is None else params, clip)
+            nn.utils.clip_grad_norm_(params, clip)
         self.optimizer.step()
 
     # ----------------------------------------------------------------------------- checkpoints

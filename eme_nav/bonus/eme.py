@@ -214,7 +214,7 @@ class EME(LearnedBonus):
             if batch.logits is None:
                 raise ValueError("EME needs the rollout's policy logits (Transitions.logits) for Eq. 8's zeta")
             zeta = self.zeta(batch.flat("x"), batch.flat("logits"))
-            reference = zeta.mean()
+            reference = self.group.mean(zeta.mean()).to(zeta)  # every rank's rollout: one reference
             factor = zeta_scale(zeta, reference, self.config.max_scale)
             extra = {"zeta_raw": reference.item(), "scale_above_one": (factor > 1).float().mean().item(),
                      "scale_mean": factor.mean().item()}

@@ -39,6 +39,7 @@ from torch import nn
 
 from eme_nav.bonus.base import LearnedBonus
 from eme_nav.errors import ConfigError
+from eme_nav.rl.distributed import Group
 from eme_nav.rl.encoder import Convolutions, conv_output_size
 from eme_nav.rl.hardware import adam
 from eme_nav.rl.normalize import merge_moments
@@ -110,11 +111,13 @@ class ObservationNormalizer(nn.Module):
         return mean, var, n
 
     @torch.no_grad()
-    def update(self, *parts: torch.Tensor) -> None:
-        """Merge batches ``(B, C, H, W)`` into the statistics."""
+    def update(self, *parts: torch.Tensor, group: Group | None = None) -> None:
+        """Merge batches ``(B, C, H, W)`` into the statistics (with a ``group``, every rank's
+        batches together, so all ranks keep the same statistics)."""
         if sum(len(p) for p in parts) == 0:
             return
-        mean, var, count = merge_moments(self.mean, self.var, self.count, *self.moments(*parts))
+        batch = self.moments(*parts)
+        mean, var, count = merge_moments(self.mean, self.var, self.count, *(group.moments(*batch) if group else batch))
         self.mean.copy_(mean)
         self.var.copy_(var)
         self.count.copy_(count)
@@ -203,7 +206,9 @@ class RND(LearnedBonus):
 
     def _compute_stats(self, batch: Transitions) -> tuple[torch.Tensor, torch.Tensor] | None:
         """Normaliser statistics for ``compute``: the stored ones, or the first rollout's own moments."""
-        return None if self.normalizer.initialised else self.normalizer.moments(*rollout_observations(batch))[:2]
+        if self.normalizer.initialised:
+            return None
+        return self.group.moments(*self.normalizer.moments(*rollout_observations(batch)))[:2]
 
     def successive_novelty(self, batch: Transitions) -> tuple[torch.Tensor, torch.Tensor]:
         """``(novelty(s_t), novelty(s_{t+1}))``, each ``(T, N)``, from one pass over the rollout."""
@@ -229,7 +234,7 @@ class RND(LearnedBonus):
         ``metric_loss`` is the predictor's mean loss (the log column every bonus shares for
         its training loss); ``obs_count`` the observations the normaliser has seen."""
         cfg = self.config
-        self.normalizer.update(*rollout_observations(batch))
+        self.normalizer.update(*rollout_observations(batch), group=self.group)
         nx = batch.flat("next_x")
         k = max(1, round(cfg.proportion * len(nx)))
         losses = []

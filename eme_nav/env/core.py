@@ -37,7 +37,7 @@ class EnvConfig:
 
     def __post_init__(self) -> None:
         if not isinstance(self.max_steps, (int, np.integer)) or self.max_steps < 1:
-            raise ConfigError(f"max_steps must be a positive integer, got {self.max_steps!r}")
+            raise ConfigError(f"(the episode length) must be an integer >= 1, got {self.max_steps!r}", "max_steps")
         if self.reward not in REWARDS:
             raise ConfigError(f"reward must be one of {REWARDS}, got {self.reward!r}")
 

@@ -131,6 +131,8 @@ class ExploreBenchConfig:
         names = [scene_name(s) for s in self.extra_test_scenes]
         if len(set(names)) != len(names):
             raise ConfigError(f"--extra-test-scenes must name scenes with different folder names, got {' '.join(names)}")
+        for method in (*self.learned, "none"):  # every job's own checks (the reference agents' env too), before any file is written
+            self.train_config(method, 0)
 
     @property
     def learned(self) -> tuple[str, ...]:
@@ -562,7 +564,7 @@ def _plots(config: ExploreBenchConfig, summary: dict, out: Path) -> None:
     if curves:
         plot_curves(curves, out / "training_coverage.png", "training steps", "episode coverage (train scenes)",
                     "coverage during training (mean ± std over seeds)",
-                    x={m: np.array(methods[m]["curve"]["steps"]) for m in curves})
+                    x={m: np.array(methods[m]["curve"]["steps"]) for m in curves}, runs="seeds")
     for name, title in (("clean", "held-out coverage"), ("noisy", "held-out coverage, Noisy-TV")):
         plot_bars({m: (r[name]["coverage"]["mean"], r[name]["coverage"]["std"]) for m, r in methods.items()},
                   out / f"heldout_{name}.png", "coverage ratio", f"{title} ({config.test_scenes})")

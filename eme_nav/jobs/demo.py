@@ -7,7 +7,6 @@ the trained agent against the random one, and top-down maps of their episodes.
 from __future__ import annotations
 
 import csv
-import json
 import shutil
 from dataclasses import replace
 from pathlib import Path
@@ -21,8 +20,11 @@ from eme_nav.errors import ConfigError
 from eme_nav.scene.catalog import list_scenes
 from eme_nav.training.evaluate import PolicyAgent, evaluate
 from eme_nav.training.train import TrainConfig, train, write_json_atomic
-from eme_nav.viz.plots import plot_curves, plot_interval_curves
-from eme_nav.viz.topdown import colorize_depth, colorize_ids, write_png
+from eme_nav.viz.plots import plot_curves, plot_interval_curves, save_figure
+from eme_nav.viz.topdown import write_png
+from eme_nav.viz.views import depth_figure, semantic_figure
+
+VIEW_PIXELS = 256  # the first views' camera: pictures to look at, not the policy's 64 px input
 
 
 def run_demo(out: Path, train_steps: int = 16_384, episodes: int = 2, seed: int = 0, scene: str | None = None,
@@ -34,11 +36,7 @@ def run_demo(out: Path, train_steps: int = 16_384, episodes: int = 2, seed: int 
     test_scene = list_scenes(scene if scene is not None else "test")[0]
     out.mkdir(parents=True, exist_ok=True)
 
-    env = ExploreEnv(test_scene, replace(TrainConfig().env_config(), semantic=True))
-    obs, info = env.reset(seed=seed)
-    write_png(out / "first_rgb.png", obs["rgb"])
-    write_png(out / "first_depth.png", colorize_depth(obs["depth"][..., 0], env.config.sim.camera.max_depth))
-    write_png(out / "first_semantic.png", colorize_ids(obs["semantic"][..., 0]))
+    info = write_first_views(test_scene, out, seed)
     print(f"1/3 views of {test_scene.parent.name} from {np.round(info['position'], 2).tolist()} -> {out}/first_*.png")
 
     print(f"2/3 training EME reward-free on the shipped train split for {train_steps} steps")
@@ -50,7 +48,8 @@ def run_demo(out: Path, train_steps: int = 16_384, episodes: int = 2, seed: int 
     rand = evaluate(RandomAgent(), test_scene, episodes, seed + 1, config.env_config(), out=out / "eval_random")
     curves = {f"EME ({train_steps} steps)": np.array([e["curve"] for e in trained["episodes"]]),
               "random": np.array([e["curve"] for e in rand["episodes"]])}
-    plot_curves(curves, out / "coverage.png", "step", "coverage ratio", f"coverage on unseen {test_scene.parent.name}")
+    plot_curves(curves, out / "coverage.png", "step", "coverage ratio", f"coverage on unseen {test_scene.parent.name}",
+                runs="episodes")
     with (out / "run" / "metrics.csv").open() as f:
         rows = list(csv.DictReader(f))
     ended = [r for r in rows if r["episode_coverage"] not in ("", "nan")]  # updates in which episodes finished
@@ -82,3 +81,21 @@ def run_demo(out: Path, train_steps: int = 16_384, episodes: int = 2, seed: int 
           f"({r['explored_m2']['mean']:.1f} m²)")
     print(f"wrote {out}/coverage.png, training.png, topdown.png, first_*.png, summary.json, run/, eval_*/")
     return summary
+
+
+def write_first_views(scene: Path, out: Path, seed: int) -> dict:
+    """The agent's first view after ``reset(seed)``, from a ``VIEW_PIXELS`` camera: ``first_rgb.png``
+    as rendered, ``first_depth.png`` and ``first_semantic.png`` as figures with a colour bar and a
+    category legend. Returns the reset's info."""
+    env_config = TrainConfig().env_config()
+    camera = replace(env_config.sim.camera, width=VIEW_PIXELS, height=VIEW_PIXELS)
+    env = ExploreEnv(scene, replace(env_config, semantic=True, sim=replace(env_config.sim, camera=camera)))
+    obs, info = env.reset(seed=seed)
+    x, y, z, yaw = obs["pose"]
+    where = f"{scene.parent.name}, first view\nfrom ({x:.2f}, {y:.2f}, {z:.2f}) m, yaw {yaw:.0f}°"
+    write_png(out / "first_rgb.png", obs["rgb"])
+    save_figure(depth_figure(obs["depth"][..., 0], camera.max_depth, f"depth\n{where}"), out / "first_depth.png")
+    names = env.core.sim.worlds[0].scene.category_names
+    save_figure(semantic_figure(obs["category"][..., 0], names, f"semantic categories\n{where}"),
+                out / "first_semantic.png")
+    return info

@@ -38,13 +38,13 @@ class CameraConfig:
         for name in ("width", "height"):
             value = getattr(self, name)
             if not isinstance(value, (int, np.integer)) or not 1 <= value <= 4096:
-                raise ConfigError(f"camera {name} must be an integer in [1, 4096], got {value!r}")
+                raise ConfigError(f"must be an integer in [1, 4096] pixels, got {value!r}", name)
         if not 1.0 <= self.hfov <= 170.0:
-            raise ConfigError(f"camera hfov must be in [1, 170] degrees, got {self.hfov!r}")
+            raise ConfigError(f"must be in [1, 170] degrees, got {self.hfov!r}", "hfov")
         if not 0.0 < self.sensor_height <= 5.0:
-            raise ConfigError(f"sensor_height must be in (0, 5] metres, got {self.sensor_height!r}")
+            raise ConfigError(f"must be in (0, 5] metres, got {self.sensor_height!r}", "sensor_height")
         if not self.max_depth > 0:
-            raise ConfigError(f"max_depth must be positive, got {self.max_depth!r}")
+            raise ConfigError(f"must be positive, got {self.max_depth!r}", "max_depth")
 
     @property
     def focal(self) -> float:

@@ -138,6 +138,11 @@ def conv_output_size(convs: nn.Module, in_channels: int, height: int, width: int
         return int(convs(torch.zeros(1, in_channels, height, width)).shape[1])
 
 
+# the smallest square image SimpleCNN's convolutions (and the bonuses', the same stack) accept:
+# 36 -> 8 (8x8/4) -> 3 (4x4/2) -> 1 (3x3/1)
+MIN_RESOLUTION = 36
+
+
 class SimpleCNN(nn.Module):
     """Habitat-baselines' SimpleCNN: 8x8/4 (32), 4x4/2 (64), 3x3/1 (32), then a linear layer + ReLU.
 

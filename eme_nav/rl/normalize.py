@@ -10,6 +10,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from eme_nav.rl.distributed import Group
+
 
 def merge_moments(mean, var, count: float, batch_mean, batch_var, batch_count: float):
     """Chan's parallel update of (mean, population variance, count) by a batch's moments.
@@ -30,9 +32,12 @@ class RunningMeanStd:
         self.var = np.ones(shape, np.float64)
         self.count = 1e-4
 
-    def update(self, x: np.ndarray) -> None:
+    def update(self, x: np.ndarray, group: Group | None = None) -> None:
+        """Merge a batch (rows of ``x``); with a ``group``, every rank's batch together, so the
+        statistics stay identical on every rank."""
         x = np.asarray(x, np.float64)
-        self.merge(x.mean(0), x.var(0), x.shape[0])
+        moments = (x.mean(0), x.var(0), x.shape[0])
+        self.merge(*(group.moments(*moments) if group is not None else moments))
 
     def merge(self, mean: np.ndarray, var: np.ndarray, count: float) -> None:
         self.mean, self.var, self.count = merge_moments(self.mean, self.var, self.count, mean, var, count)
@@ -57,10 +62,11 @@ class RewardNormalizer:
     back on the rewards' device and dtype.
     """
 
-    def __init__(self, gamma: float, num_envs: int):
+    def __init__(self, gamma: float, num_envs: int, group: Group | None = None):
         self.gamma = gamma
         self.returns = np.zeros(num_envs)
         self.stats = RunningMeanStd()
+        self.group = group  # whose ranks' returns the std is pooled over (each rank keeps its envs' returns)
 
     def __call__(self, rewards: torch.Tensor, dones: torch.Tensor | None = None) -> torch.Tensor:
         """``rewards`` (T, N) divided by the running std; ``dones[t]``: an episode ended after step t."""
@@ -71,7 +77,7 @@ class RewardNormalizer:
             self.returns = self.returns * self.gamma + r[t]
             disc[t] = self.returns
             self.returns[ended[t]] = 0.0
-        self.stats.update(disc.reshape(-1))
+        self.stats.update(disc.reshape(-1), self.group)
         return rewards / float(np.sqrt(self.stats.var) + 1e-8)
 
     def state_dict(self) -> dict:

@@ -1,7 +1,9 @@
 """PPO's maths as functions of their inputs: returns/advantages and one update over a batch.
 
 No hidden state lives here, so that a DD-PPO style learner can all-reduce the gradients
-(between ``backward`` and ``step``) and the running statistics it is handed. The update runs
+(between ``backward`` and ``step``) and the running statistics it is handed: ``group``
+(:mod:`eme_nav.rl.distributed`) is the only link to other ranks, through which the whole-batch
+advantage moments and every gradient are reduced. The update runs
 on whatever device its policy and batch are on; diagnostics are gathered on the device and
 read back once per update (no synchronisation per minibatch).
 """
@@ -14,6 +16,7 @@ import torch
 from torch import nn
 
 from eme_nav.rl.config import PPOConfig  # noqa: F401  (re-exported: PPO's settings live beside its maths)
+from eme_nav.rl.distributed import Group
 from eme_nav.rl.policy import ActorCritic
 
 
@@ -52,7 +55,7 @@ class PPOBatch:
 
 
 def ppo_update(policy: ActorCritic, optimizer: torch.optim.Optimizer, batch: PPOBatch, config: PPOConfig, clip: float,
-               generator: torch.Generator | None = None) -> dict[str, float]:
+               generator: torch.Generator | None = None, group: Group | None = None) -> dict[str, float]:
     """``config.epochs`` passes of clipped PPO over ``batch``; returns CleanRL's diagnostics, the
     gradient norm before clipping (mean over minibatches) and the share clipped, and on the
     first minibatch the norms of the actor's and the critic's gradients apart (they share the
@@ -64,12 +67,16 @@ def ppo_update(policy: ActorCritic, optimizer: torch.optim.Optimizer, batch: PPO
     """
     t, n = batch.actions.shape
     device = batch.x.device
+    group = group or Group()
     stats: dict[str, list[torch.Tensor]] = {
         k: [] for k in ("policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac", "grad_norm", "grad_clipped")}
     no_hidden = torch.zeros(0, 0, device=device)
     advantages = batch.advantages
-    if config.normalize_advantages and advantages.numel() > 1:
-        advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+    if config.normalize_advantages and advantages.numel() > 1:  # over the whole batch of every rank
+        var, mean = torch.var_mean(advantages.double(), correction=0)
+        mean, var, count = group.moments(mean, var, advantages.numel())
+        std = (var * count / max(count - 1, 1)).sqrt()
+        advantages = (advantages - mean.float()) / (std.float() + 1e-8)
     params = [p for p in policy.parameters() if p.requires_grad]
     parts: dict[str, float] = {}
     flat_x = batch.x.reshape(-1, *batch.x.shape[2:])
@@ -100,6 +107,7 @@ def ppo_update(policy: ActorCritic, optimizer: torch.optim.Optimizer, batch: PPO
                          "grad_norm_value": _grad_norm(config.value_coef * value_loss, params)}
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
+            group.average_gradients(params)  # DD-PPO: every rank steps with the mean gradient
             norm = nn.utils.clip_grad_norm_(params, config.max_grad_norm)
             optimizer.step()
             with torch.no_grad():

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from eme_nav.errors import SceneError
@@ -10,9 +11,18 @@ from eme_nav.scene.load import MESH_SUFFIXES, resolve_mesh_path
 SPLITS = ("train", "val", "test")
 
 
+SCENES_ENV = "EME_NAV_SCENES"
+
+
 def shipped_scenes_dir() -> Path:
-    """The repository's ``scenes/`` folder (generated houses in train/val/test splits)."""
-    return Path(__file__).resolve().parents[2] / "scenes"
+    """Where the bare split names ``train``/``val``/``test`` point: ``$EME_NAV_SCENES`` when set
+    (your own splits), else the houses an installed wheel carries (``eme_nav/_scenes``), else
+    the source checkout's ``scenes/`` (an editable install)."""
+    if os.environ.get(SCENES_ENV):
+        return Path(os.environ[SCENES_ENV]).expanduser()
+    package = Path(__file__).resolve().parents[1]
+    installed = package / "_scenes"
+    return installed if installed.is_dir() else package.parent / "scenes"
 
 
 def list_scenes(spec: str | Path | list | tuple) -> list[Path]:
@@ -28,7 +38,8 @@ def list_scenes(spec: str | Path | list | tuple) -> list[Path]:
     if not p.exists() and str(spec) in SPLITS:
         p = shipped_scenes_dir() / str(spec)
     if not p.exists():
-        raise SceneError(f"scene or split not found: {p} (give a mesh file, a scene folder or a split folder such as scenes/train)")
+        where = f" (${SCENES_ENV} is {os.environ[SCENES_ENV]})" if os.environ.get(SCENES_ENV) and str(spec) in SPLITS else ""
+        raise SceneError(f"scene or split not found: {p}{where} (give a mesh file, a scene folder or a split folder such as scenes/train)")
     if p.is_file():
         return [resolve_mesh_path(p)]
     if any(f.suffix.lower() in MESH_SUFFIXES for f in p.iterdir() if f.is_file()):

@@ -50,14 +50,14 @@ class LoadConfig:
 
     def __post_init__(self) -> None:
         if self.up_axis not in ("auto", "z", "y"):
-            raise ConfigError(f"up_axis must be 'auto', 'z' or 'y', got {self.up_axis!r}")
+            raise ConfigError(f"must be 'auto', 'z' or 'y', got {self.up_axis!r}", "up_axis")
         if self.unit_scale != "auto":
             try:
                 scale = float(self.unit_scale)
             except (TypeError, ValueError):
-                raise ConfigError(f"unit_scale must be 'auto' or a positive number, got {self.unit_scale!r}") from None
+                raise ConfigError(f"must be 'auto' or a positive number of metres per file unit (0.001 for mm), got {self.unit_scale!r}", "unit_scale") from None
             if not np.isfinite(scale) or scale <= 0:
-                raise ConfigError(f"unit_scale must be 'auto' or a positive number, got {self.unit_scale!r}")
+                raise ConfigError(f"must be 'auto' or a positive number of metres per file unit (0.001 for mm), got {self.unit_scale!r}", "unit_scale")
         if not isinstance(self.texture_max_size, int) or self.texture_max_size < 1:
             raise ConfigError(f"texture_max_size must be a positive integer, got {self.texture_max_size!r}")
 

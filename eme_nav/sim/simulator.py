@@ -30,6 +30,11 @@ class SimConfig:
 
     ``coverage.hfov`` and ``coverage.sensor_height`` are taken from ``camera`` so that the
     depth-projected coverage always matches the images.
+
+    ``start_clearance``: a sampled start heading must see at least this far (metres) along its
+    centre and ±15° at camera height; a draw that faces a wall closer than that is redrawn (up to
+    15 times, then the most open of the draws). Without it an episode can begin at arm's length
+    from a wall, looking at it. 0 keeps the first uniform draw.
     """
 
     camera: CameraConfig = CameraConfig()
@@ -39,8 +44,11 @@ class SimConfig:
     load: LoadConfig = LoadConfig()
     noisy_tv: bool = False
     tv: NoisyTVConfig = NoisyTVConfig()
+    start_clearance: float = 0.5
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.start_clearance < 10.0:
+            raise ConfigError(f"must be in [0, 10) metres, got {self.start_clearance!r}", "start_clearance")
         cov = replace(self.coverage, hfov=self.camera.hfov, sensor_height=self.camera.sensor_height)
         object.__setattr__(self, "coverage", cov)
 
@@ -63,8 +71,30 @@ class World:
         self.refresh_tv(np.random.default_rng(0))
         self.mover = Mover(self.navmap, caster, config.actions)
         self.frame = GridFrame.from_navmap(self.navmap)
+        self.sensor_height = config.camera.sensor_height
         if any(m.texture is not None for m in scene.materials):
             release_freed_memory()  # decoded full-size textures were shrunk (a full gc costs ~1 s, so only then)
+
+    def view_clearance(self, position: np.ndarray, yaws_deg: np.ndarray) -> np.ndarray:
+        """How far (metres) the camera at ``position`` sees along each heading: the nearest hit
+        of three horizontal rays, at the heading and ±15° (one cast for all headings)."""
+        angles = np.radians(np.asarray(yaws_deg, np.float64)[:, None] + np.array([-15.0, 0.0, 15.0]))
+        eye = np.asarray(position, np.float64) + [0.0, 0.0, self.sensor_height]
+        rays = np.zeros((*angles.shape, 6), np.float32)
+        rays[..., :3] = eye
+        rays[..., 3], rays[..., 4] = np.cos(angles), np.sin(angles)
+        return self.caster.distance(rays.reshape(-1, 6)).reshape(angles.shape).min(1)
+
+    def start_yaw(self, position: np.ndarray, rng: np.random.Generator, clearance: float) -> float:
+        """A uniform heading that does not face a wall within ``clearance`` metres (see
+        :class:`SimConfig`); the first draw is kept when open, so open starts are unchanged."""
+        yaw = float(rng.uniform(0.0, 360.0))
+        if clearance <= 0 or self.view_clearance(position, np.array([yaw]))[0] >= clearance:
+            return yaw
+        yaws = np.concatenate([[yaw], rng.uniform(0.0, 360.0, 15)])
+        seen = self.view_clearance(position, yaws)
+        open_ = np.flatnonzero(seen >= clearance)
+        return float(yaws[open_[0]] if open_.size else yaws[np.argmax(seen)])
 
     @classmethod
     def load(cls, path: str | Path, config: SimConfig = SimConfig()) -> "World":
@@ -137,7 +167,7 @@ class Simulator:
                     f"start {np.round(position, 3).tolist()} is off the navigable map of {w.scene.path}: "
                     "leave the position out to sample one, or pick a point from `eme-nav topdown`"
                 )
-        yaw = float(rng.uniform(0.0, 360.0)) if yaw is None else float(yaw) % 360.0
+        yaw = w.start_yaw(position, rng, self.config.start_clearance) if yaw is None else float(yaw) % 360.0
         storey = w.navmap.storey_of(position)
         tracker = CoverageTracker(1, w.frame, self.config.coverage)
         s = w.navmap.storeys[storey]

@@ -28,9 +28,9 @@ from eme_nav.rl.hardware import Hardware, place, torch_threads
 from eme_nav.scene.catalog import list_scenes
 from eme_nav.sim.agent import ACTIONS
 from eme_nav.training.train import TrainConfig, build_policy, load_checkpoint, write_json_atomic
-from eme_nav.viz.plots import plot_curves
+from eme_nav.viz.plots import plot_curves, save_figure
 from eme_nav.viz.sheets import contact_sheet
-from eme_nav.viz.topdown import topdown_image, write_png
+from eme_nav.viz.topdown import map_figure, write_png
 
 
 class PolicyAgent:
@@ -200,8 +200,9 @@ def _evaluate(agent, scenes, episodes: int, seed: int, env_config: EnvConfig, ou
                                         round(screen_steps[i] / max(1, a.steps), 4) if noisy_tv else None))
             if out is not None:
                 nav = env.core.sim.worlds[a.world].navmap
-                image = topdown_image(nav, a.state.storey, a.coverage.explored(0), np.array(a.path), nav.explorable_mask(a.start))
-                write_png(out / "maps" / f"{scene.parent.name}_ep{i}.png", image)
+                save_figure(map_figure(nav, a.state.storey, f"{scene.parent.name}, episode {i}", a.coverage.explored(0),
+                                       np.array(a.path), nav.explorable_mask(a.start)),
+                            out / "maps" / f"{scene.parent.name}_ep{i}.png")
                 sheet = contact_sheet([f[i] for _, f in frames], [f"step {t}" for t, _ in frames])
                 write_png(out / "sheets" / f"{scene.parent.name}_ep{i}.png", sheet)
     bar.close()

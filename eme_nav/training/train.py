@@ -13,25 +13,29 @@ caster keeps the cores, the learner's phases on ``torch_threads`` (:mod:`eme_nav
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import math
 import os
 import shutil
 import signal
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
 import torch
+from torch import nn
 from tqdm import tqdm
 
 from eme_nav.bonus.registry import BONUSES, BonusSpec, check_bonus_options, default_coef, make_bonus
 from eme_nav.env.core import EnvConfig
 from eme_nav.env.vector import ExploreVectorEnv
-from eme_nav.errors import ConfigError, TrainingInterrupted
+from eme_nav.errors import ConfigError, DistributedError, EmeNavError, TrainingInterrupted
 from eme_nav.render.camera import CameraConfig
-from eme_nav.rl.encoder import EncoderConfig, decode_observations, pack_observations
+from eme_nav.scene.catalog import list_scenes
+from eme_nav.rl.encoder import MIN_RESOLUTION, EncoderConfig, decode_observations, pack_observations
+from eme_nav.rl.distributed import Group, join, rank_device, split_for_rank, stopped_by_launcher
 from eme_nav.rl.hardware import CoreMeter, Hardware, adam, place, torch_threads
 from eme_nav.rl.normalize import RewardNormalizer
 from eme_nav.rl.policy import ActorCritic
@@ -41,6 +45,7 @@ from eme_nav.sim.agent import ACTIONS
 from eme_nav.sim.simulator import SimConfig
 
 CHECKPOINT = "ckpt.pt"
+RANK_SEED = 104_729  # rank r's environments, action draws and bonus sampling use seed + r * RANK_SEED
 
 
 @dataclass(frozen=True)
@@ -72,6 +77,8 @@ class TrainConfig:
             ``ckpt_u{update:05d}.pt`` besides the rolling ``ckpt.pt`` (learning curves evaluate them).
         preload_scenes: load every training scene before the first rollout (no stalls later;
             turn off for splits too large to hold in memory at once).
+        ranks: DD-PPO processes training together (set from torchrun's world size by
+            :func:`train`); ``num_envs`` is per rank and ``total_steps`` counts all ranks' steps.
         ppo: PPO settings (the paper's Habitat table by default).
     """
 
@@ -93,15 +100,22 @@ class TrainConfig:
     checkpoint_every: int = 10
     keep_checkpoints: tuple[int, ...] = ()
     preload_scenes: bool = True
+    ranks: int = 1
     ppo: PPOConfig = field(default_factory=PPOConfig)
 
     def __post_init__(self) -> None:
         if self.bonus not in BONUSES:
             raise ConfigError(f"bonus {self.bonus!r} is not one of {', '.join(BONUSES)}")
-        if self.total_steps < self.num_envs * self.ppo.num_steps:
-            raise ConfigError(
-                f"total_steps={self.total_steps} is less than one rollout ({self.num_envs} envs x {self.ppo.num_steps} steps)"
-            )
+        if not isinstance(self.resolution, (int, np.integer)) or self.resolution < MIN_RESOLUTION:
+            raise ConfigError(f"must be an integer >= {MIN_RESOLUTION} pixels (the smallest image SimpleCNN's three "
+                              f"convolutions accept; 64 is the default), got {self.resolution!r}", "resolution")
+        if self.ranks < 1:
+            raise ConfigError(f"ranks must be >= 1, got {self.ranks}")
+        rollout = self.ranks * self.num_envs * self.ppo.num_steps
+        if self.total_steps < rollout:
+            ranks = f"{self.ranks} ranks x " if self.ranks > 1 else ""
+            raise ConfigError(f"{self.total_steps} is less than one rollout ({ranks}{self.num_envs} envs x {self.ppo.num_steps} "
+                              f"steps = {rollout}): give at least that", "total_steps")
         if self.num_envs < 1:
             raise ConfigError(f"--envs must be >= 1, got {self.num_envs}")
         if self.checkpoint_every < 1:
@@ -112,6 +126,7 @@ class TrainConfig:
                               f"({self.num_envs} envs x {self.ppo.num_steps}): use at most {batch}")
         if self.bonus_options:
             check_bonus_options(self.bonus, self.bonus_options)
+        self.env_config()  # the environment's own checks (--resolution, --episode-steps...) before any file is written
 
     @property
     def coef(self) -> float:
@@ -127,7 +142,7 @@ class TrainConfig:
 
     @property
     def num_updates(self) -> int:
-        return self.total_steps // (self.num_envs * self.ppo.num_steps)
+        return self.total_steps // (self.ranks * self.num_envs * self.ppo.num_steps)
 
     def env_config(self) -> EnvConfig:
         camera = CameraConfig(width=self.resolution, height=self.resolution)
@@ -160,9 +175,11 @@ def kept_checkpoint(out: Path, update: int) -> Path:
     return Path(out) / f"ckpt_u{update:05d}.pt"
 
 
-def bulky_checkpoint(out: Path, update: int) -> Path:
-    """Where the bonus's bulky state (:meth:`Bonus.bulky_state`, a replay buffer) after ``update`` is kept."""
-    return Path(out) / f"bonus_bulky_u{update:05d}.pt"
+def bulky_checkpoint(out: Path, update: int, group: Group | None = None) -> Path:
+    """Where the bonus's bulky state (:meth:`Bonus.bulky_state`, a replay buffer) after ``update`` is
+    kept; in a distributed run each rank keeps its own (``_rank{r}``), written by that rank."""
+    rank = f"_rank{group.rank}" if group is not None and group.distributed else ""
+    return Path(out) / f"bonus_bulky_u{update:05d}{rank}.pt"
 
 
 def turn_vs_forward(bonus: torch.Tensor, actions: torch.Tensor) -> float:
@@ -385,18 +402,8 @@ class StopOnInterrupt:
             signal.signal(signal.SIGINT, self._previous)
 
 
-def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True,
-          hardware: Hardware = Hardware(), overwrite: bool = False) -> Path:
-    """Train and return the final checkpoint path. ``resume`` continues from ``out/ckpt.pt``
-    (on any device: ``hardware`` is how this process computes, not part of the run's identity),
-    with the same settings or a larger ``total_steps`` (the run extended; PPO's clip decay is
-    spread over the new length). A folder that already holds a run is refused unless ``resume``
-    or ``overwrite`` (which deletes the old run's files first).
-
-    Ctrl-C (SIGINT) finishes the update in progress, writes a checkpoint and raises
-    :class:`TrainingInterrupted`, which names the command that resumes; a second Ctrl-C stops at once."""
-    out = Path(out)
-    device = hardware.torch_device()
+def _prepare_run(config: TrainConfig, out: Path, resume: bool, overwrite: bool, hardware: Hardware) -> dict | None:
+    """Check ``out`` against ``resume``/``overwrite``, write config.json; the checkpoint to resume from, or None."""
     out.mkdir(parents=True, exist_ok=True)
     ckpt_path = out / CHECKPOINT
     state = None
@@ -404,6 +411,11 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
         if not ckpt_path.exists():
             raise ConfigError(f"--resume: no checkpoint at {ckpt_path}; start the run without --resume")
         saved = TrainConfig.from_json(json.loads((out / "config.json").read_text()))
+        if saved.ranks != config.ranks:
+            raise DistributedError(
+                f"--resume: {out} was trained on {saved.ranks} rank(s) and this launch has {config.ranks}; each rank's "
+                f"environments, random streams and replay buffer are its own, so resume it on {saved.ranks} "
+                f"({'plain eme-nav train' if saved.ranks == 1 else f'torchrun --nproc-per-node {saved.ranks} ...'})")
         changed = changed_fields(saved, config)
         extended = changed == ["total_steps"] and config.total_steps > saved.total_steps
         if changed and not extended:
@@ -417,9 +429,51 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
                               "or replace it with --overwrite")
         clear_run(out)
     write_json_atomic({**config.to_json(), "hardware": hardware.describe()}, out / "config.json")
+    return state
+
+
+def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True,
+          hardware: Hardware = Hardware(), overwrite: bool = False) -> Path:
+    """Train and return the final checkpoint path. ``resume`` continues from ``out/ckpt.pt``
+    (on any device: ``hardware`` is how this process computes, not part of the run's identity),
+    with the same settings or a larger ``total_steps`` (the run extended; PPO's clip decay is
+    spread over the new length). A folder that already holds a run is refused unless ``resume``
+    or ``overwrite`` (which deletes the old run's files first).
+
+    Under ``torchrun`` this process is one rank of a DD-PPO run (:mod:`eme_nav.rl.distributed`):
+    it steps its own ``num_envs`` environments on its share of the scenes, gradients and running
+    statistics are all-reduced, and rank 0 alone writes config, metrics and checkpoints.
+
+    Ctrl-C (SIGINT) finishes the update in progress, writes a checkpoint and raises
+    :class:`TrainingInterrupted`, which names the command that resumes; a second Ctrl-C stops at once."""
+    out = Path(out)
+    device = rank_device(hardware.torch_device())
+    group = join(device)
+    try:
+        with stopped_by_launcher(group):
+            return _train(replace(config, ranks=group.world_size), out, resume, progress, hardware, overwrite, device, group)
+    finally:
+        group.close()
+
+
+def _train(config: TrainConfig, out: Path, resume: bool, progress: bool, hardware: Hardware, overwrite: bool,
+           device: torch.device, group: Group) -> Path:
+    ckpt_path = out / CHECKPOINT
+    prepared: tuple[str | None, dict | None] = (None, None)
+    if group.is_main:  # rank 0 alone reads and writes the run folder; the other ranks get its verdict and checkpoint
+        try:
+            prepared = (None, _prepare_run(config, out, resume, overwrite, hardware))
+        except EmeNavError as exc:
+            prepared = (f"{type(exc).__name__}:{exc}", None)
+    error, state = group.broadcast(prepared)
+    if error is not None:
+        kind, message = error.split(":", 1)
+        raise (DistributedError if kind == "DistributedError" else ConfigError)(message)
+    local = state["other_ranks"][group.rank - 1] if state is not None and group.rank > 0 else state
 
     ppo = config.ppo
-    envs = ExploreVectorEnv(config.num_envs, config.scenes, config.env_config())
+    scenes = split_for_rank(list_scenes(config.scenes), group.rank, group.world_size)
+    envs = ExploreVectorEnv(config.num_envs, scenes, config.env_config())
     if config.preload_scenes:
         envs.core.preload()
     num_actions = int(envs.single_action_space.n)
@@ -427,29 +481,37 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
     optimizer = adam(policy.parameters(), lr=ppo.lr, eps=ppo.eps)
     enc = config.encoder_config()
     res = config.resolution
-    bonus = place(make_bonus(config.bonus, config.bonus_spec(num_actions)), device, hardware.precision)
-    normalizer = RewardNormalizer(ppo.gamma, config.num_envs)
-    generator = torch.Generator().manual_seed(config.seed)
+    spec = config.bonus_spec(num_actions)
+    bonus = place(make_bonus(config.bonus, replace(spec, seed=spec.seed + RANK_SEED * group.rank)), device,
+                  hardware.precision)
+    bonus.group = group
+    normalizer = RewardNormalizer(ppo.gamma, config.num_envs, group)
+    generator = torch.Generator().manual_seed(config.seed + RANK_SEED * group.rank)
     start_update, global_step = 0, 0
     if state is not None:
         policy.load_state_dict(state["policy"])
         optimizer.load_state_dict(state["optimizer"])
-        bonus.load_state_dict(state["bonus"])
-        normalizer.load_state_dict(state["normalizer"])
-        generator.set_state(state["generator"])
+        bonus.load_state_dict(local["bonus"])
+        normalizer.load_state_dict(local["normalizer"])
+        generator.set_state(local["generator"])
         start_update, global_step = state["update"], state["global_step"]
-        bulky = bulky_checkpoint(out, start_update)
+        bulky = bulky_checkpoint(out, start_update, group)
         if bulky.exists():
             bonus.load_bulky_state(load_checkpoint(bulky))
         elif bonus.bulky_state() and start_update < config.num_updates:
             tqdm.write(f"resume: {bulky} is missing; the bonus's replay buffer starts empty again")
-    log = MetricsLog(out, start_update if state is not None else None)
+    group.broadcast_module(policy)  # one start on every rank, whatever each rank's seeds did
+    group.broadcast_module(bonus)
+    log = MetricsLog(out, start_update if state is not None else None) if group.is_main else None
 
     storage = RolloutStorage(ppo.num_steps, config.num_envs, (enc.channels, res, res), num_actions, policy.hidden_size,
                              device=device)
-    rollout = Rollout(envs, enc, seed=config.seed + 7919 * start_update, hidden=policy.initial_hidden(config.num_envs))
-    bar = tqdm(total=config.num_updates * config.num_envs * ppo.num_steps, initial=global_step, unit="step",
-               desc=f"train {config.bonus}", disable=not progress)
+    rollout = Rollout(envs, enc, seed=config.seed + 7919 * start_update + RANK_SEED * group.rank,
+                      hidden=policy.initial_hidden(config.num_envs))
+    per_update = config.ranks * config.num_envs * ppo.num_steps
+    bar = tqdm(total=config.num_updates * per_update, initial=global_step, unit="step",
+               desc=f"train {config.bonus}" + (f" ({config.ranks} ranks)" if group.distributed else ""),
+               disable=not progress or not group.is_main)
     t0, steps0 = time.perf_counter(), global_step
     meter = CoreMeter()
     done = start_update
@@ -461,6 +523,7 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
             with torch_threads(hardware.rollout_threads):
                 finished, info, last_value = rollout.collect(policy, storage, generator)
             threads = hardware.learner_threads(meter.busy_elsewhere())
+            group.take_reduce_seconds()
             with torch_threads(threads):
                 t_bonus = time.perf_counter()
                 transitions = storage.transitions()
@@ -472,15 +535,22 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
                 t_ppo = time.perf_counter()
                 batch = PPOBatch(storage.x, transitions.actions, storage.on_device("logprobs"), storage.on_device("values"),
                                  advantages, returns, transitions.episode_start, storage.hidden)
-                stats = ppo_update(policy, optimizer, batch, ppo, ppo.clip_at(update / config.num_updates), generator)
+                stats = ppo_update(policy, optimizer, batch, ppo, ppo.clip_at(update / config.num_updates), generator,
+                                   group)
                 synchronize(device)
                 t_update = time.perf_counter()
                 bonus_metrics = bonus.update(transitions)
                 synchronize(device)
                 t_end = time.perf_counter()
+            reduce_s = group.take_reduce_seconds()
+            # what every rank saw, on rank 0: finished episodes, the bonus, Ctrl-C (any rank's stops all)
+            seen = group.gather({"finished": finished, "coverage_now": float(np.mean(info["coverage"])),
+                                 "bonus_raw_mean": raw_bonus.mean().item(), "stop": stop.requested})
+            finished = [episode for rank in seen for episode in rank["finished"]]
+            stop_now = any(rank["stop"] for rank in seen)
 
-            global_step += config.num_envs * ppo.num_steps
-            bar.update(config.num_envs * ppo.num_steps)
+            global_step += per_update
+            bar.update(per_update)
             sps = (global_step - steps0) / (t_end - t0)
             row = {
                 "update": update + 1, "global_step": global_step, "sps": round(sps, 1),
@@ -489,9 +559,9 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
                 "episode_coverage": round(float(np.mean([c for c, _ in finished])), 4) if finished else float("nan"),
                 "episode_coverage_std": round(float(np.std([c for c, _ in finished])), 4) if finished else float("nan"),
                 "episode_explored_m2": round(float(np.mean([m for _, m in finished])), 3) if finished else float("nan"),
-                "coverage_now": round(float(np.mean(info["coverage"])), 4),
+                "coverage_now": round(float(np.mean([rank["coverage_now"] for rank in seen])), 4),
                 "extrinsic_reward_mean": round(storage.rewards.mean().item(), 6),  # 0 in reward-free runs
-                "bonus_raw_mean": round(raw_bonus.mean().item(), 6),
+                "bonus_raw_mean": round(float(np.mean([rank["bonus_raw_mean"] for rank in seen])), 6),
                 "bonus_turn_vs_forward": round(turn_vs_forward(raw_bonus, transitions.actions), 4),
                 "bonus_reward_mean": round((config.coef * scaled).mean().item(), 6),
                 **{f"bonus_{k}": round(v, 6) for k, v in bonus.stats().items()},
@@ -500,33 +570,66 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
                 "time_rollout_policy_s": round(rollout.time_policy, 3), "time_bonus_compute_s": round(t_ppo - t_bonus, 3),
                 "time_ppo_s": round(t_update - t_ppo, 3), "time_bonus_update_s": round(t_end - t_update, 3),
                 "torch_threads": threads,
+                **({"ranks": config.ranks, "time_allreduce_s": round(reduce_s, 3)} if group.distributed else {}),
             }
-            log.log(row)
+            if log is not None:
+                log.log(row)
             bar.set_postfix(sps=f"{sps:.0f}", cov=f"{row['coverage_now']:.2f}")
             keep = update + 1 in config.keep_checkpoints
-            if (update + 1) % config.checkpoint_every == 0 or update + 1 == config.num_updates or keep or stop.requested:
-                checkpoint = {
-                    "policy": policy.state_dict(), "optimizer": optimizer.state_dict(), "bonus": bonus.state_dict(),
-                    "normalizer": normalizer.state_dict(), "generator": generator.get_state(),
-                    "update": update + 1, "global_step": global_step, "config": config.to_json(),
-                    "num_actions": num_actions,
-                }
-                last = update + 1 == config.num_updates
-                bulky = {} if last else bonus.bulky_state()
-                if bulky:  # first, so a checkpoint never lacks the bulky state it names
-                    save_atomic(bulky, bulky_checkpoint(out, update + 1))
-                save_atomic(checkpoint, ckpt_path)
-                for stale in out.glob("bonus_bulky_u*.pt"):
-                    if last or stale != bulky_checkpoint(out, update + 1):
-                        stale.unlink()
-                if keep:
-                    save_atomic(checkpoint, kept_checkpoint(out, update + 1))
+            if (update + 1) % config.checkpoint_every == 0 or update + 1 == config.num_updates or keep or stop_now:
+                _checkpoint(config, out, update + 1, global_step, num_actions, policy, optimizer, bonus, normalizer,
+                            generator, group, keep)
             done = update + 1
-            if stop.requested:
+            if stop_now:
                 break
     bar.close()
-    log.close()
+    if log is not None:
+        log.close()
     if done < config.num_updates:
         raise TrainingInterrupted(f"interrupted after update {done} of {config.num_updates}: checkpoint written to "
                                   f"{ckpt_path}; continue with the same command and --resume")
     return ckpt_path
+
+
+def _checkpoint(config: TrainConfig, out: Path, update: int, global_step: int, num_actions: int, policy: ActorCritic,
+                optimizer: torch.optim.Optimizer, bonus, normalizer: RewardNormalizer, generator: torch.Generator,
+                group: Group, keep: bool) -> None:
+    """Write ``ckpt.pt`` (rank 0) with every rank's own state, and each rank's bulky bonus state.
+
+    Shared state (policy, optimizer) and rank 0's own (its envs' running returns, episodic
+    counts, random streams) sit where a single process puts them; the other ranks' own state
+    goes under ``other_ranks``, so a distributed checkpoint evaluates like any other. The parameters'
+    digest on every rank is gathered too: ranks that drifted apart stop the run here."""
+    local = {"bonus": bonus.state_dict(), "normalizer": normalizer.state_dict(), "generator": generator.get_state()}
+    last = update == config.num_updates
+    bulky = {} if last else bonus.bulky_state()
+    if bulky:  # first, so a checkpoint never lacks the bulky state it names
+        save_atomic(bulky, bulky_checkpoint(out, update, group))
+    ranks = group.gather((parameter_digest(policy, bonus), local))
+    digests = [digest for digest, _ in ranks]
+    if len(set(digests)) > 1:
+        raise DistributedError(f"after update {update} the ranks' parameters differ (digests {digests}): a gradient "
+                               "or statistic is not being all-reduced; the run stops rather than train apart")
+    if group.is_main:
+        checkpoint = {
+            "policy": policy.state_dict(), "optimizer": optimizer.state_dict(),
+            **local, **({"other_ranks": [state for _, state in ranks[1:]]} if group.distributed else {}),
+            "update": update, "global_step": global_step, "config": config.to_json(), "num_actions": num_actions,
+            "parameter_digest": digests[0],
+        }
+        save_atomic(checkpoint, out / CHECKPOINT)
+        if keep:
+            save_atomic(checkpoint, kept_checkpoint(out, update))
+    for stale in out.glob(bulky_checkpoint(out, update, group).name.replace(f"u{update:05d}", "u*")):
+        if last or stale != bulky_checkpoint(out, update, group):
+            stale.unlink()
+
+
+def parameter_digest(*modules: nn.Module) -> str:
+    """A hash of every parameter's bytes: equal on every rank exactly when the ranks agree bit for bit."""
+    h = hashlib.sha256()
+    for module in modules:
+        for name, p in module.named_parameters():
+            h.update(name.encode())
+            h.update(p.detach().float().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()[:16]

@@ -1,5 +1,5 @@
 """Plots people look at: coverage over an episode, coverage over training, estimates with their
-confidence intervals (matplotlib, PNG)."""
+confidence intervals (matplotlib, PNG); ``save_figure`` writes them and the map and view figures."""
 
 from __future__ import annotations
 
@@ -9,13 +9,24 @@ import matplotlib
 
 matplotlib.use("Agg")  # files only, no display needed
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+from matplotlib.patches import Patch  # noqa: E402
 import numpy as np  # noqa: E402
 
 
 def plot_curves(curves: dict[str, np.ndarray], out: str | Path, xlabel: str, ylabel: str, title: str,
-                x: dict[str, np.ndarray] | None = None) -> Path:
-    """One line per label; a 2-D array is (runs, points) and is drawn as mean ± std shading."""
-    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=110)
+                x: dict[str, np.ndarray] | None = None, runs: str = "runs") -> Path:
+    """``curves_figure`` as a PNG."""
+    return save_figure(curves_figure(curves, xlabel, ylabel, title, x, runs), out)
+
+
+def curves_figure(curves: dict[str, np.ndarray], xlabel: str, ylabel: str, title: str,
+                  x: dict[str, np.ndarray] | None = None, runs: str = "runs") -> Figure:
+    """One line per label; a 2-D array is (runs, points) and is drawn as its mean with a ± 1 std band.
+    When a band is drawn the legend gets an entry saying so, ``runs`` naming what the rows are
+    ("episodes", "seeds"), so the shading is never left to guess."""
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=110, layout="tight")
+    banded = []
     for label, values in curves.items():
         values = np.atleast_2d(np.asarray(values, float))
         xs = np.arange(values.shape[1]) if x is None else np.asarray(x[label])
@@ -23,18 +34,22 @@ def plot_curves(curves: dict[str, np.ndarray], out: str | Path, xlabel: str, yla
         (line,) = ax.plot(xs, mean, label=label, lw=1.8)
         if values.shape[0] > 1:
             ax.fill_between(xs, mean - std, mean + std, color=line.get_color(), alpha=0.2, lw=0)
-    return _finish(fig, ax, out, xlabel, ylabel, title)
+            banded.append(values.shape[0])
+    count = f"{banded[0]} " if len(set(banded)) == 1 else ""
+    band = f"line: mean, band: ± 1 std over {count}{runs}"
+    extra = [Patch(color="gray", alpha=0.3, lw=0, label=band)] if banded else []
+    return _dress(fig, ax, xlabel, ylabel, title, extra=extra)
 
 
 def plot_bars(values: dict[str, tuple[float, float]], out: str | Path, ylabel: str, title: str) -> Path:
     """Bars of mean ± std, one per label, in the given order."""
-    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=110)
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=110, layout="tight")
     labels = list(values)
     means = [values[k][0] for k in labels]
     stds = [values[k][1] for k in labels]
     ax.bar(range(len(labels)), means, yerr=stds, capsize=4, color=plt.cm.tab10(np.arange(len(labels)) % 10))
     ax.set_xticks(range(len(labels)), labels, rotation=20, ha="right")
-    return _finish(fig, ax, out, None, ylabel, title, grid="y", legend=False)
+    return save_figure(_dress(fig, ax, None, ylabel, title, grid="y", legend=False), out)
 
 
 Interval = tuple[float, float, float]  # a point estimate, the low and high ends of its interval
@@ -46,7 +61,7 @@ def plot_intervals(series: dict[str, dict[str, Interval]], out: str | Path, ylab
     first-seen order), the series side by side within it. ``reference`` draws a dashed line
     (0.5 for a probability of improvement: no better, no worse)."""
     labels = list(dict.fromkeys(label for values in series.values() for label in values))
-    fig, ax = plt.subplots(figsize=(max(6.4, 0.6 * len(labels) + 2), 4.0), dpi=110)
+    fig, ax = plt.subplots(figsize=(max(6.4, 0.6 * len(labels) + 2), 4.0), dpi=110, layout="tight")
     width = 0.6 / len(series)
     for k, (name, values) in enumerate(series.items()):
         xs = np.array([labels.index(label) for label in values]) + (k - (len(series) - 1) / 2) * width
@@ -56,41 +71,43 @@ def plot_intervals(series: dict[str, dict[str, Interval]], out: str | Path, ylab
         ax.axhline(reference, color="gray", ls="--", lw=1, label=f"{reference:g}")
     ax.set_xticks(range(len(labels)), labels, rotation=20, ha="right")
     ax.set_xlim(-0.6, len(labels) - 0.4)
-    return _finish(fig, ax, out, None, ylabel, title, grid="y")
+    return save_figure(_dress(fig, ax, None, ylabel, title, grid="y"), out)
 
 
 def plot_interval_curves(curves: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]], out: str | Path,
                          xlabel: str, ylabel: str, title: str, flat: dict[str, Interval] | None = None) -> Path:
     """One line per label, ``(x, point, low, high)``, its interval shaded; ``flat`` labels (agents
     that do not learn) are dashed horizontal lines with their interval as a band."""
-    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=110)
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=110, layout="tight")
     for k, (label, (xs, point, low, high)) in enumerate(curves.items()):
         ax.plot(xs, point, marker="o", ms=3, lw=1.8, color=f"C{k}", label=label)
         ax.fill_between(xs, low, high, color=f"C{k}", alpha=0.2, lw=0)
     for k, (label, (point, low, high)) in enumerate((flat or {}).items(), len(curves)):
         ax.axhline(point, color=f"C{k}", ls="--", lw=1.4, label=label)
         ax.axhspan(low, high, color=f"C{k}", alpha=0.12, lw=0)
-    return _finish(fig, ax, out, xlabel, ylabel, title)
+    return save_figure(_dress(fig, ax, xlabel, ylabel, title), out)
 
 
-def _finish(fig, ax, out: str | Path, xlabel: str | None, ylabel: str, title: str, grid: str = "both",
-            legend: bool = True) -> Path:
-    """Axis labels, title, grid and legend, then the file (its folder made if missing)."""
+def _dress(fig: Figure, ax, xlabel: str | None, ylabel: str, title: str, grid: str = "both", legend: bool = True,
+           extra: list[Patch] = ()) -> Figure:
+    """Axis labels, title, grid and legend (``extra``: entries explaining what no artist is labelled
+    with, such as a band)."""
     if xlabel is not None:
         ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.grid(axis=grid, alpha=0.3)
     if legend:
-        ax.legend()
+        ax.legend(handles=ax.get_legend_handles_labels()[0] + list(extra))
+    return fig
+
+
+def save_figure(fig: Figure, out: str | Path) -> Path:
+    """Write the figure as PNG atomically (temporary file, then rename; its folder made if missing)
+    and free it. It is saved at its own size and dpi, so an artist measured after the figure was
+    drawn (``FigureCanvasAgg(fig).draw()``) sits at the same pixels in the file."""
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    return _save(fig, out)
-
-
-def _save(fig, out: Path) -> Path:
-    """Write the figure atomically (temporary file, then rename) and free it."""
-    fig.tight_layout()
     tmp = out.with_name(out.name + ".tmp.png")
     fig.savefig(tmp)
     plt.close(fig)

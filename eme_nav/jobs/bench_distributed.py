@@ -1,0 +1,119 @@
+"""``eme-nav bench distributed``: training steps/s on 1 process against R DD-PPO ranks, side by side.
+
+Each variant is a real ``eme-nav train`` run with the same total environments and torch
+threads: one process with E envs on T threads, or ``torchrun`` with R ranks of E/R envs on T/R
+threads each. Rounds interleave the variants so that load on a shared machine hits each. The
+seconds per update come from the runs' own metrics (the first update, which loads scenes and
+warms up, is dropped); the all-reduce's share is rank 0's time inside all-reduces (gradients and
+running statistics) over its update.
+"""
+
+from __future__ import annotations
+
+import csv
+import subprocess
+import sys
+import tempfile
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from eme_nav.errors import ConfigError, EmeNavError
+
+PHASES = ("time_rollout_s", "time_bonus_compute_s", "time_ppo_s", "time_bonus_update_s")
+LEARNING = ("time_bonus_compute_s", "time_ppo_s", "time_bonus_update_s")
+
+
+@dataclass(frozen=True)
+class DistributedBenchConfig:
+    """What ``bench distributed`` measures.
+
+    Attributes:
+        ranks: the rank counts compared (1 is a plain process, no torchrun).
+        envs: total environments, divided evenly across the ranks.
+        threads: total torch threads for the learner, divided across the ranks.
+        bonuses: bonuses measured (``none`` is plain PPO).
+        updates: timed updates per run (one warm-up update more is run and dropped).
+        rounds: interleaved repetitions of every variant.
+        scenes, resolution, rollout_steps, seed: the training runs' settings.
+    """
+
+    ranks: tuple[int, ...] = (1, 2)
+    envs: int = 8
+    threads: int = 2
+    bonuses: tuple[str, ...] = ("none", "eme")
+    updates: int = 3
+    rounds: int = 2
+    scenes: str = "train"
+    resolution: int = 64
+    rollout_steps: int = 128
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for r in self.ranks:
+            if r < 1 or self.envs % r or self.threads % r:
+                raise ConfigError(f"--ranks {r}: --envs {self.envs} and --threads {self.threads} must divide evenly "
+                                  "by every rank count")
+        if self.updates < 1 or self.rounds < 1:
+            raise ConfigError(f"--updates and --rounds must be >= 1, got {self.updates} and {self.rounds}")
+
+
+def _command(config: DistributedBenchConfig, bonus: str, ranks: int, out: Path) -> list[str]:
+    steps = (config.updates + 1) * config.envs * config.rollout_steps
+    train = ["-m", "eme_nav", "train", "--bonus", bonus, "--scenes", config.scenes, "--steps", str(steps),
+             "--envs", str(config.envs // ranks), "--resolution", str(config.resolution),
+             "--rollout-steps", str(config.rollout_steps), "--seed", str(config.seed), "--checkpoint-every", "1000",
+             "--torch-threads", str(config.threads // ranks), "--quiet", "--out", str(out)]
+    if ranks == 1:
+        return [sys.executable, *train]
+    return [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", str(ranks), *train]
+
+
+def _measure(config: DistributedBenchConfig, bonus: str, ranks: int, root: Path, label: str) -> dict:
+    out = root / label
+    done = subprocess.run(_command(config, bonus, ranks, out), capture_output=True, text=True)
+    if done.returncode != 0:
+        raise EmeNavError(f"bench distributed: the {ranks}-rank {bonus} run failed:\n{done.stderr[-2000:]}")
+    with (out / "metrics.csv").open() as f:
+        rows = list(csv.DictReader(f))[1:]  # the first update loads scenes and warms up
+    seconds = np.array([sum(float(r[k]) for k in PHASES) for r in rows])
+    learning = np.array([sum(float(r[k]) for k in LEARNING) for r in rows])
+    reduce = np.array([float(r.get("time_allreduce_s") or 0.0) for r in rows])
+    steps = config.envs * config.rollout_steps
+    return {"steps_per_s": steps / float(np.median(seconds)), "update_s": float(np.median(seconds)),
+            "learning_s": float(np.median(learning)), "allreduce_s": float(np.median(reduce))}
+
+
+def bench_distributed(config: DistributedBenchConfig, progress: bool = True) -> dict:
+    """Measure every (bonus, ranks) variant ``rounds`` times, interleaved; medians over rounds and
+    the ratio of each rank count's steps/s to one process's."""
+    samples: dict[tuple[str, int], list[dict]] = {}
+    with tempfile.TemporaryDirectory(prefix="eme_bench_dist_") as tmp:
+        for k in range(config.rounds):
+            for bonus in config.bonuses:
+                for ranks in config.ranks:
+                    if progress:
+                        print(f"round {k + 1}/{config.rounds}: {bonus} on {ranks} rank(s)", file=sys.stderr, flush=True)
+                    samples.setdefault((bonus, ranks), []).append(
+                        _measure(config, bonus, ranks, Path(tmp), f"{bonus}_{ranks}_{k}"))
+    rows = []
+    for (bonus, ranks), runs in samples.items():
+        med = {key: float(np.median([r[key] for r in runs])) for key in runs[0]}
+        base = float(np.median([r["steps_per_s"] for r in samples[(bonus, min(config.ranks))]]))
+        rows.append({"bonus": bonus, "ranks": ranks, "envs_per_rank": config.envs // ranks,
+                     "threads_per_rank": config.threads // ranks, **{k: round(v, 3) for k, v in med.items()},
+                     "vs_one_process": round(med["steps_per_s"] / base, 3),
+                     "allreduce_share_of_update": round(med["allreduce_s"] / med["update_s"], 4),
+                     "allreduce_share_of_learning": round(med["allreduce_s"] / med["learning_s"], 4)})
+    return {"config": asdict(config), "rows": rows, "table": _table(rows)}
+
+
+def _table(rows: list[dict]) -> str:
+    lines = ["| bonus | ranks x envs (threads) | steps/s | vs 1 process | s/update | all-reduce s | share of update | share of learning |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['bonus']} | {r['ranks']} x {r['envs_per_rank']} ({r['threads_per_rank']}) | {r['steps_per_s']:.0f} | "
+                     f"{r['vs_one_process']:.2f}x | {r['update_s']:.2f} | {r['allreduce_s']:.3f} | "
+                     f"{100 * r['allreduce_share_of_update']:.1f} % | {100 * r['allreduce_share_of_learning']:.1f} % |")
+    return "\n".join(lines)
