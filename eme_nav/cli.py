@@ -486,6 +486,7 @@ _HELP = {
     ("bench render", "scene"): "a mesh file or an MP3D-style scene folder",
     ("bench render", "--sizes"): "square image sizes to measure, in pixels",
     ("bench train", "--scenes"): "the scenes the environments run in (a split, a folder or a scene)",
+    ("bench distributed", "--scenes"): "the training scenes (a split, a folder or a scene), dealt across the ranks",
     ("bench train", "--rounds"): "rounds of every variant taking turns (the median round is reported)",
     ("bench train", "--bonuses"): "bonuses to measure beside plain PPO (none)",
     ("bench explore", "--seeds"): "seeds 0..N-1 of every method",

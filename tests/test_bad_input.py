@@ -343,7 +343,7 @@ def test_more_bad_values_end_in_one_line(tmp_path, capsys, argv, fragment):
 @pytest.mark.parametrize("argv,fragment", [
     (["eval", "--agent", "random", "--steps", "0"], "--steps (the episode length) must be an integer >= 1, got 0"),
     (["record", "--scene", "scenes/test/test_000", "--agent", "random", "--steps", "-3"], "--steps (the episode length)"),
-    (["train", "--resolution", "0", "--steps", "2048"], "--resolution must be an integer in [1, 4096]"),
+    (["train", "--resolution", "0", "--steps", "2048"], "--resolution must be an integer >= 36 pixels"),
     (["train", "--episode-steps", "0", "--steps", "2048"], "--episode-steps (the episode length) must be an integer >= 1"),
     (["train", "--steps", "100"], "--steps 100 is less than one rollout (8 envs x 128 steps = 1024)"),
     (["bench", "explore", "--methods", "random", "--episode-steps", "0"], "--episode-steps"),

@@ -11,6 +11,7 @@ import socket
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +19,7 @@ import pytest
 import torch
 import torch.multiprocessing as mp
 
+from eme_nav.errors import DistributedError
 from eme_nav.rl.distributed import Group, join, split_for_rank
 from eme_nav.rl.normalize import RunningMeanStd
 from eme_nav.training.train import TrainConfig, build_policy, load_checkpoint, parameter_digest, train
@@ -200,9 +202,9 @@ def test_a_killed_distributed_run_resumes(tmp_path, two_houses):
     assert [int(r["update"]) for r in _rows(run)] == list(range(1, 9))
     assert load_checkpoint(run / "ckpt.pt")["update"] == 8
     # on another number of ranks the run cannot continue, and says why
-    alone = subprocess.run([sys.executable, "-m", "eme_nav", "train", *map(str, args), "--steps", str(9 * 2 * 16), "--resume"],
-                           cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert alone.returncode != 0 and "trained on 2 rank(s) and this launch has 1" in alone.stderr, alone.stderr
+    config = TrainConfig.from_json(load_checkpoint(run / "ckpt.pt")["config"])
+    with pytest.raises(DistributedError, match=r"trained on 2 rank\(s\) and this launch has 1.*torchrun --nproc-per-node 2"):
+        train(replace(config, ranks=1, total_steps=9 * 2 * 16), run, resume=True, progress=False)
 
 
 def test_a_killed_rank_ends_the_run_on_every_rank_and_names_it(tmp_path, two_houses):
