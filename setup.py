@@ -10,5 +10,5 @@ from setuptools import find_packages, setup
 setup(
     packages=find_packages(include=["eme_nav", "eme_nav.*"]) + ["eme_nav._scenes"],
     package_dir={"eme_nav._scenes": "scenes"},
-    package_data={"eme_nav._scenes": ["manifest.json", "*/*/*"]},
+    package_data={"eme_nav._scenes": ["manifest.json", "*/*/*"], "eme_nav.scene": ["splits/*.txt"]},
 )

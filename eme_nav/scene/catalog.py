@@ -6,6 +6,7 @@ import os
 from pathlib import Path
 
 from eme_nav.errors import SceneError
+from eme_nav.scene.datasets import dataset_scenes, is_dataset_spec
 from eme_nav.scene.load import MESH_SUFFIXES, resolve_mesh_path
 
 SPLITS = ("train", "val", "test")
@@ -25,15 +26,18 @@ def shipped_scenes_dir() -> Path:
     return installed if installed.is_dir() else package.parent / "scenes"
 
 
-def list_scenes(spec: str | Path | list | tuple) -> list[Path]:
+def list_scenes(spec: str | Path | list | tuple, data_root: str | Path | None = None) -> list[Path]:
     """Scene mesh paths for ``spec``: a mesh file, a scene folder, a folder of scene folders
     (a split such as ``scenes/train``; a bare ``train``/``val``/``test`` names the shipped
-    split), or a list of any of these. Sorted, so order is stable."""
+    split), a habitat dataset split (``hm3d:val``, ``mp3d:train``, ``gibson``: read under
+    ``data_root``, default ``$EME_NAV_DATA``), or a list of any of these. Sorted, so order is stable."""
     if isinstance(spec, (list, tuple)):
-        out = [p for item in spec for p in list_scenes(item)]
+        out = [p for item in spec for p in list_scenes(item, data_root)]
         if not out:
             raise SceneError("the scene list is empty: give at least one scene or split folder")
         return out
+    if is_dataset_spec(str(spec)):
+        return dataset_scenes(str(spec), data_root)
     p = Path(spec)
     if not p.exists() and str(spec) in SPLITS:
         p = shipped_scenes_dir() / str(spec)

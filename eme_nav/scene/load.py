@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import ctypes
 import gc
+import io
 import json
 import re
 import struct
@@ -20,12 +21,14 @@ import trimesh
 from PIL import Image
 
 from eme_nav.errors import ConfigError, SceneError
+from eme_nav.scene.datasets import hm3d_mesh
+from eme_nav.scene.hm3d import decode_basisu_glb, face_colours, objects_from_colours, read_semantic_txt, split_glb, uses_basisu
 from eme_nav.scene.mesh import Material, Scene
 from eme_nav.scene.mp3d import read_house, read_semantic_ply, transfer_face_labels
 
 MESH_SUFFIXES = (".glb", ".gltf", ".obj", ".ply")
 _COMPRESSION_EXTENSIONS = ("EXT_meshopt_compression", "KHR_meshopt_compression", "KHR_draco_mesh_compression")
-_SIDE_FILE = re.compile(r"_(semantic|collision)\.(ply|glb)$")
+_SIDE_FILE = re.compile(r"[_.](semantic|collision)\.(ply|glb)$")
 _DEFAULT_GREY = np.array([180, 180, 180], np.uint8)
 
 
@@ -71,6 +74,9 @@ def resolve_mesh_path(path: str | Path) -> Path:
         preferred = p / f"{p.name}.glb"
         if preferred.is_file():
             return preferred
+        hm3d = hm3d_mesh(p)  # {NNNNN-id}/{id}.glb or {id}.basis.glb
+        if hm3d is not None:
+            return hm3d
         meshes = sorted(f for f in p.iterdir() if f.suffix.lower() in MESH_SUFFIXES and not _SIDE_FILE.search(f.name))
         if not meshes:
             raise SceneError(
@@ -118,7 +124,7 @@ def load_scene(path: str | Path, config: LoadConfig = LoadConfig()) -> Scene:
         unit_scale=scale,
         notes=notes,
     )
-    if not (config.semantics and _attach_mp3d_semantics(scene, rotation, scale)):
+    if not (config.semantics and (_attach_mp3d_semantics(scene, rotation, scale) or _attach_hm3d_semantics(scene, rotation, scale))):
         _node_semantics(scene, node_names)
     return scene
 
@@ -207,10 +213,15 @@ def _warn_missing_obj_textures(path: Path) -> None:
 
 
 def _trimesh_load(path: Path):
+    source, kind = str(path), None
+    if path.suffix.lower() == ".glb":
+        data = path.read_bytes()
+        if uses_basisu(split_glb(data, path)[0]):  # HM3D's .basis.glb: KTX2 textures trimesh cannot read
+            source, kind = io.BytesIO(decode_basisu_glb(data, path)), "glb"
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # trimesh's own warnings repeat what we report
-            return trimesh.load(str(path), process=False, maintain_order=True)
+            return trimesh.load(source, file_type=kind, process=False, maintain_order=True)
     except Exception as exc:  # trimesh raises anything from IndexError to struct.error on corrupt files
         raise SceneError(f"cannot parse {path}: {type(exc).__name__}: {exc}. The file is corrupt or not a {path.suffix} mesh") from exc
 
@@ -422,6 +433,33 @@ def _attach_mp3d_semantics(scene: Scene, rotation: np.ndarray, scale: float) -> 
     scene.instance_names = labels.object_name
     scene.category_names = labels.category_names
     scene.notes.append(f"semantics: {ply.name} + {house.name}; {how}")
+    return True
+
+
+def _attach_hm3d_semantics(scene: Scene, rotation: np.ndarray, scale: float) -> bool:
+    """Use ``{id}.semantic.glb`` + ``{id}.semantic.txt`` beside an HM3D mesh when both are there:
+    each face takes the object whose colour the semantic mesh paints there (0: unannotated)."""
+    stem = scene.path.name.split(".", 1)[0]
+    glb = scene.path.with_name(f"{stem}.semantic.glb")
+    txt = scene.path.with_name(f"{stem}.semantic.txt")
+    if not (glb.is_file() and txt.is_file()) or glb == scene.path:
+        return False
+    table = read_semantic_txt(txt)
+    _check_file(glb)
+    parts = _flatten(_trimesh_load(glb), glb)
+    object_id = objects_from_colours(face_colours(parts, glb), table)
+    v = np.concatenate([p.vertices for p in parts]) @ rotation.T * scale
+    offsets = np.cumsum([0] + [len(p.vertices) for p in parts[:-1]])
+    f = np.concatenate([p.faces + o for p, o in zip(parts, offsets)])
+    scene.face_instance, how = transfer_face_labels(scene.vertices, scene.faces, v.astype(np.float32), f, object_id)
+    names = sorted(set(table.category.values()))
+    category_ids = {name: k for k, name in enumerate(names)}
+    scene.instance_category = {obj: category_ids[name] for obj, name in table.category.items()}
+    scene.instance_names = dict(table.category)
+    scene.category_names = dict(enumerate(names))
+    painted = int((scene.face_instance > 0).sum())
+    scene.notes.append(f"semantics: {glb.name} + {txt.name}; {len(table.colour)} objects, {painted / max(1, len(scene.faces)):.0%} "
+                       f"of faces annotated; {how}")
     return True
 
 

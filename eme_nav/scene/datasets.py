@@ -1,0 +1,118 @@
+"""Habitat's scene datasets as scene sources: ``hm3d:val``, ``mp3d:train``, ``gibson``, ``replica``.
+
+A user points eme-nav at the folder habitat-sim reads (``data/scene_datasets/{hm3d,mp3d,...}``)
+and names a split; no conversion step. HM3D's splits are its folders; MP3D's are the standard
+61/11/18 scene lists shipped in ``splits/`` (Matterport's ``tasks/benchmark/scenes_*.txt``);
+Gibson and Replica have no split lists here, so they are read whole (``gibson:all``).
+Sources and layouts: ``docs/datasets.md``.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from eme_nav.errors import SceneError
+
+DATA_ENV = "EME_NAV_DATA"
+_SPLITS_DIR = Path(__file__).with_name("splits")
+
+
+@dataclass(frozen=True)
+class Dataset:
+    """One dataset's layout: its name, its split names and how a scene's mesh is named."""
+
+    name: str
+    splits: tuple[str, ...]
+    layout: str  # the mesh path pattern, for error messages and docs
+
+
+DATASETS = {
+    "hm3d": Dataset("hm3d", ("train", "val", "minival"), "{split}/{NNNNN-id}/{id}.glb or {id}.basis.glb"),
+    "mp3d": Dataset("mp3d", ("train", "val", "test", "all"), "{id}/{id}.glb"),
+    "gibson": Dataset("gibson", ("all",), "{name}.glb"),
+    "replica": Dataset("replica", ("all",), "{scene}/mesh.ply"),
+}
+
+
+def is_dataset_spec(spec: str) -> bool:
+    """``hm3d:train``, ``mp3d:val``, ``gibson`` or ``replica:all``: a known dataset name first."""
+    return str(spec).split(":", 1)[0] in DATASETS and not Path(str(spec)).exists()
+
+
+def data_root(root: str | Path | None, dataset: str) -> Path:
+    """The folder a dataset is read from: ``root`` if given, else ``$EME_NAV_DATA``; a root that
+    holds habitat's ``scene_datasets`` layout (``ROOT/hm3d/...``) is accepted as well."""
+    if root is None:
+        if not os.environ.get(DATA_ENV):
+            raise SceneError(f"{dataset}: no data root: pass --data-root DIR (the folder you downloaded for habitat-sim, "
+                             f"e.g. data/scene_datasets/{dataset}) or set ${DATA_ENV}")
+        root = os.environ[DATA_ENV]
+    path = Path(root).expanduser()
+    if not path.is_dir():
+        raise SceneError(f"{dataset}: data root {path} is not a folder: pass the folder you downloaded for habitat-sim")
+    nested = path / dataset
+    return nested if nested.is_dir() and not (path / "train").is_dir() else path
+
+
+def split_ids(dataset: str, split: str) -> list[str]:
+    """The scene ids of a shipped split list (MP3D), in file order."""
+    return (_SPLITS_DIR / f"{dataset}_{split}.txt").read_text().split()
+
+
+def dataset_scenes(spec: str, root: str | Path | None = None) -> list[Path]:
+    """The mesh of every scene of ``spec`` (``dataset[:split]``) under the data root, sorted.
+
+    A split that lists scenes the root lacks fails with one error that says how many were
+    found, how many are missing and where it looked."""
+    name, _, split = str(spec).partition(":")
+    dataset = DATASETS[name]
+    split = split or ("all" if "all" in dataset.splits else "")
+    if split not in dataset.splits:
+        raise SceneError(f"{spec}: {name} has the splits {', '.join(dataset.splits)}; write e.g. {name}:{dataset.splits[0]}")
+    base = data_root(root, name)
+    if name == "hm3d":
+        folder = base / split
+        if not folder.is_dir():
+            raise SceneError(f"{spec}: no folder {folder}: the data root must hold HM3D's train/, val/ and minival/ "
+                             f"folders ({dataset.layout})")
+        scenes = [m for d in sorted(folder.iterdir()) if d.is_dir() and (m := hm3d_mesh(d)) is not None]
+        if not scenes:
+            raise SceneError(f"{spec}: found 0 scenes in {folder} (expected {dataset.layout})")
+        return scenes
+    if name == "mp3d":
+        ids = split_ids("mp3d", split) if split != "all" else sorted(d.name for d in base.iterdir() if d.is_dir())
+        found = [base / i / f"{i}.glb" for i in ids if (base / i / f"{i}.glb").is_file()]
+        if len(found) < len(ids) or not found:
+            missing = [i for i in ids if not (base / i / f"{i}.glb").is_file()]
+            raise SceneError(f"{spec}: found {len(found)} of the split's {len(ids)} scenes in {base} "
+                             f"(looked for {dataset.layout}; missing {', '.join(missing[:5])}"
+                             f"{'...' if len(missing) > 5 else ''}): download the missing scenes or give the right --data-root")
+        return sorted(found)
+    if name == "gibson":
+        found = sorted(f for f in base.glob("*.glb") if not f.name.endswith(".semantic.glb"))
+    else:
+        found = sorted(d / "mesh.ply" for d in base.iterdir() if (d / "mesh.ply").is_file())
+    if not found:
+        raise SceneError(f"{spec}: found 0 scenes in {base} (expected {dataset.layout})")
+    return found
+
+
+def hm3d_mesh(folder: Path) -> Path | None:
+    """An HM3D scene folder's mesh: ``{id}.glb`` (plain textures) when the full download has it,
+    else ``{id}.basis.glb`` (Basis Universal textures, decoded on load)."""
+    scene_id = folder.name.split("-", 1)[-1]
+    for name in (f"{scene_id}.glb", f"{scene_id}.basis.glb"):
+        if (folder / name).is_file():
+            return folder / name
+    return None
+
+
+def scene_id(path: Path) -> str:
+    """The id habitat's episode files name a scene by: the mesh's stem (``TEEsavR23oF`` for
+    ``TEEsavR23oF.basis.glb``), or the folder for Replica's ``{scene}/mesh.ply``."""
+    path = Path(path)
+    if path.name == "mesh.ply":
+        return path.parent.name
+    return path.name.split(".", 1)[0]

@@ -1,0 +1,182 @@
+"""Habitat's scene datasets on small files written here in their layouts (no download)."""
+
+from __future__ import annotations
+
+import gzip
+import io
+import json
+
+import numpy as np
+import pytest
+import trimesh
+from PIL import Image
+
+from eme_nav.errors import SceneError
+from eme_nav.scene.catalog import list_scenes
+from eme_nav.scene.datasets import DATA_ENV, split_ids
+from eme_nav.scene.hm3d import BASISU, join_glb, read_semantic_txt, split_glb
+from eme_nav.scene.load import load_scene
+
+from meshes import room
+
+SEMANTIC_TXT = 'HM3D Semantic Annotations\n1,FF0000,"floor",0\n2,00FF00,"wall, painted",0\n3,0000FF,"chair",1\n'
+OBJECT_COLOURS = {1: (255, 0, 0), 2: (0, 255, 0), 3: (0, 0, 255)}
+
+
+def _textured(mesh: trimesh.Trimesh, image: Image.Image) -> trimesh.Trimesh:
+    uv = (mesh.vertices[:, :2] - mesh.vertices[:, :2].min(0)) / np.ptp(mesh.vertices[:, :2], 0).clip(1e-6)
+    mesh = mesh.copy()
+    mesh.visual = trimesh.visual.TextureVisuals(uv=uv, material=trimesh.visual.material.PBRMaterial(baseColorTexture=image))
+    return mesh
+
+
+def _room_parts() -> list[trimesh.Trimesh]:
+    return room(0, 0, 8, 6) + [trimesh.creation.box(extents=(0.5, 0.5, 0.8), transform=trimesh.transformations.translation_matrix((4, 3, 0.4)))]
+
+
+def _export(parts: list[trimesh.Trimesh]) -> bytes:
+    scene = trimesh.Scene()
+    for k, part in enumerate(parts):
+        scene.add_geometry(part, node_name=f"part{k}", geom_name=f"part{k}")
+    return scene.export(file_type="glb")
+
+
+def to_basisu(glb: bytes) -> bytes:
+    """The GLB with its PNG textures turned into KTX2 (ETC1S) under ``KHR_texture_basisu``, as HM3D ships."""
+    import alktx2
+
+    doc, binary = split_glb(glb, "test.glb")
+    out = bytearray(binary)
+    for texture in doc["textures"]:
+        image = doc["images"][texture["source"]]
+        view = doc["bufferViews"][image["bufferView"]]
+        png = bytes(binary[view.get("byteOffset", 0):view.get("byteOffset", 0) + view["byteLength"]])
+        rgba = np.asarray(Image.open(io.BytesIO(png)).convert("RGBA"))
+        ktx2 = alktx2.encode_raw_rgba_to_ktx2(rgba.tobytes(), rgba.shape[1], rgba.shape[0], codec="etc1s")
+        out += b"\0" * (-len(out) % 4)
+        doc["bufferViews"].append({"buffer": 0, "byteOffset": len(out), "byteLength": len(ktx2)})
+        out += ktx2
+        doc["images"].append({"bufferView": len(doc["bufferViews"]) - 1, "mimeType": "image/ktx2"})
+        texture["extensions"] = {BASISU: {"source": len(doc["images"]) - 1}}
+        del texture["source"]
+    doc["buffers"][0]["byteLength"] = len(out)
+    doc["extensionsUsed"] = doc.get("extensionsUsed", []) + [BASISU]
+    doc["extensionsRequired"] = [BASISU]
+    return join_glb(doc, bytes(out))
+
+
+def write_hm3d_scene(folder, scene_id: str, basis: bool = True, semantics: bool = True):
+    """``{NNNNN-id}/{id}.basis.glb`` (KTX2 textures), ``{id}.semantic.glb`` (one colour per
+    object: floor slab 1, walls 2, chair 3) and ``{id}.semantic.txt``."""
+    folder.mkdir(parents=True)
+    texture = Image.fromarray(np.repeat(np.array([[[200, 40, 40]], [[40, 40, 200]]], np.uint8), 16, axis=0).repeat(32, axis=1))
+    parts = [_textured(p, texture) for p in _room_parts()]
+    glb = _export(parts)
+    (folder / (f"{scene_id}.basis.glb" if basis else f"{scene_id}.glb")).write_bytes(to_basisu(glb) if basis else glb)
+    if semantics:
+        painted = []
+        for k, p in enumerate(_room_parts()):
+            obj = 1 if k == 0 else 3 if k == 5 else 2
+            p = p.copy()
+            p.visual = trimesh.visual.ColorVisuals(p, vertex_colors=np.tile([*OBJECT_COLOURS[obj], 255], (len(p.vertices), 1)))
+            painted.append(p)
+        (folder / f"{scene_id}.semantic.glb").write_bytes(_export(painted))
+        (folder / f"{scene_id}.semantic.txt").write_text(SEMANTIC_TXT)
+    (folder / f"{scene_id}.basis.navmesh").write_bytes(b"\0navmesh, not read")
+    return folder
+
+
+@pytest.fixture(scope="module")
+def hm3d_root(tmp_path_factory):
+    root = tmp_path_factory.mktemp("scene_datasets") / "hm3d"
+    write_hm3d_scene(root / "train" / "00000-aaaTrainOne", "aaaTrainOne")
+    write_hm3d_scene(root / "train" / "00001-bbbTrainTwo", "bbbTrainTwo", basis=False)
+    write_hm3d_scene(root / "val" / "00800-cccValOne", "cccValOne")
+    (root / "hm3d_annotated_basis.scene_dataset_config.json").write_text("{}")
+    return root
+
+
+def test_hm3d_splits_are_its_folders(hm3d_root, monkeypatch):
+    assert [p.name for p in list_scenes("hm3d:train", hm3d_root)] == ["aaaTrainOne.basis.glb", "bbbTrainTwo.glb"]
+    assert [p.name for p in list_scenes("hm3d:val", hm3d_root.parent)] == ["cccValOne.basis.glb"]  # scene_datasets/ works too
+    monkeypatch.setenv(DATA_ENV, str(hm3d_root))
+    assert len(list_scenes("hm3d:val")) == 1
+    with pytest.raises(SceneError, match=r"found 0 scenes|no folder .*minival"):
+        list_scenes("hm3d:minival")
+    with pytest.raises(SceneError, match="has the splits train, val, minival"):
+        list_scenes("hm3d:test")
+    monkeypatch.delenv(DATA_ENV)
+    with pytest.raises(SceneError, match="--data-root DIR"):
+        list_scenes("hm3d:val")
+
+
+def test_basisu_textures_are_decoded(hm3d_root):
+    scene = load_scene(hm3d_root / "val" / "00800-cccValOne")
+    assert scene.path.name == "cccValOne.basis.glb"
+    assert scene.materials and scene.materials[0].texture is not None
+    texels = scene.materials[0].texture.reshape(-1, 3).astype(int)
+    assert np.abs(texels - [200, 40, 40]).max(1).min() < 20 and np.abs(texels - [40, 40, 200]).max(1).min() < 20
+
+
+def test_undecodable_textures_load_untextured_with_one_warning(hm3d_root, tmp_path):
+    doc, binary = split_glb((hm3d_root / "val" / "00800-cccValOne" / "cccValOne.basis.glb").read_bytes(), "x")
+    ktx2 = doc["images"][doc["textures"][0]["extensions"][BASISU]["source"]]
+    view = doc["bufferViews"][ktx2["bufferView"]]
+    broken = bytearray(binary)
+    broken[view["byteOffset"]:view["byteOffset"] + view["byteLength"]] = b"\0" * view["byteLength"]
+    path = tmp_path / "broken.basis.glb"
+    path.write_bytes(join_glb(doc, bytes(broken)))
+    with pytest.warns(UserWarning, match="cannot be read.*untextured") as caught:
+        scene = load_scene(path)
+    assert len([w for w in caught if "KTX2" in str(w.message)]) == 1
+    assert not scene.materials and len(scene.faces) > 0
+
+
+def test_hm3d_semantics_map_colours_to_objects(hm3d_root):
+    scene = load_scene(hm3d_root / "train" / "00001-bbbTrainTwo")
+    assert set(np.unique(scene.face_instance)) == {1, 2, 3}
+    names = {scene.category_names[c] for c in scene.instance_category.values()}
+    assert names == {"floor", "wall, painted", "chair"}
+    top = scene.face_normals[:, 2] > 0.9
+    z = scene.vertices[scene.faces][:, :, 2]
+    chair_top = top & (z.min(1) > 0.7) & (z.max(1) < 1.0)
+    assert (scene.face_instance[chair_top] == 3).all()
+    assert scene.category_names[scene.instance_category[3]] == "chair"
+
+
+def test_semantic_txt_quoted_commas_and_bad_rows(tmp_path):
+    path = tmp_path / "x.semantic.txt"
+    path.write_text(SEMANTIC_TXT)
+    table = read_semantic_txt(path)
+    assert table.category == {1: "floor", 2: "wall, painted", 3: "chair"}
+    assert table.colour[2] == 0x00FF00 and table.region[3] == 1
+    path.write_text("object_id,color\n1,FF0000,floor,0\n")
+    with pytest.raises(SceneError, match="first line must be 'HM3D Semantic Annotations'"):
+        read_semantic_txt(path)
+    path.write_text('HM3D Semantic Annotations\n1,NOTHEX,"floor",0\n')
+    with pytest.raises(SceneError, match="line 2"):
+        read_semantic_txt(path)
+
+
+def test_mp3d_splits_are_the_standard_lists(tmp_path):
+    train, val, test = (split_ids("mp3d", s) for s in ("train", "val", "test"))
+    assert (len(train), len(val), len(test)) == (61, 11, 18)
+    assert not set(train) & set(val) and not set(train) & set(test) and not set(val) & set(test)
+    root = tmp_path / "mp3d"
+    for scene_id in val[:3]:
+        (root / scene_id).mkdir(parents=True)
+        (root / scene_id / f"{scene_id}.glb").write_bytes(_export(_room_parts()))
+    with pytest.raises(SceneError, match=rf"found 3 of the split's 11 scenes in {root}"):
+        list_scenes("mp3d:val", root)
+    assert len(list_scenes("mp3d:all", root)) == 3
+
+
+def test_gibson_and_replica_layouts(tmp_path):
+    gibson = tmp_path / "gibson"
+    gibson.mkdir()
+    (gibson / "Allensville.glb").write_bytes(_export(_room_parts()))
+    (gibson / "Allensville.navmesh").write_bytes(b"\0")
+    assert [p.name for p in list_scenes("gibson", gibson)] == ["Allensville.glb"]
+    assert [p.name for p in list_scenes("gibson:all", gibson)] == ["Allensville.glb"]
+    with pytest.raises(SceneError, match="found 0 scenes"):
+        list_scenes("replica", gibson)
