@@ -199,7 +199,7 @@ def cmd_train(args) -> int:
     from eme_nav.rl.config import PPOConfig
     from eme_nav.rl.distributed import process_rank
 
-    config = TrainConfig(scenes=args.scenes, bonus=args.bonus, total_steps=args.steps, num_envs=args.envs, seed=args.seed,
+    config = TrainConfig(scenes=args.scenes, data_root=args.data_root, bonus=args.bonus, total_steps=args.steps, num_envs=args.envs, seed=args.seed,
                          resolution=args.resolution, semantic=args.semantic, recurrent=args.recurrent, reward=args.reward,
                          checkpoint_every=args.checkpoint_every, max_scale=args.max_scale, bonus_coef=args.bonus_coef,
                          bonus_options=dict(args.bonus_option), episode_steps=args.episode_steps, noisy_tv=args.noisy_tv,
@@ -214,29 +214,37 @@ def cmd_train(args) -> int:
 
 def cmd_eval(args) -> int:
     from eme_nav.scene.catalog import list_scenes
+    from eme_nav.scene.datasets import scene_id
     from eme_nav.training.evaluate import PolicyAgent, evaluate, make_agent
     from eme_nav.training.record import Recording
 
+    from eme_nav.scene.episodes import read_episodes
+
+    starts = read_episodes(args.episodes_file) if args.episodes_file else None  # a bad file fails before any loading
     agent, env_config = make_agent(args.checkpoint, args.agent, _hardware(args))
     if args.rerun is None:
         result = evaluate(agent, args.scenes, args.episodes, args.seed, env_config, out=args.out, progress=not args.quiet,
-                          episode_steps=args.steps, noisy_tv=args.noisy_tv)
+                          episode_steps=args.steps, noisy_tv=args.noisy_tv, data_root=args.data_root, starts=starts)
     else:
         policy = isinstance(agent, PolicyAgent)
         label = args.label or (agent.config.bonus if policy else args.agent)
-        with Recording(args.rerun, per_scene=len(list_scenes(args.scenes)) > 1) as recording:
+        with Recording(args.rerun, per_scene=len(list_scenes(args.scenes, args.data_root)) > 1) as recording:
             observer = recording.observer(label, agent.bonus() if policy else None, agent.config.encoder_config() if policy else None)
             result = evaluate(agent, args.scenes, args.episodes, args.seed, env_config, out=args.out, progress=not args.quiet,
-                              episode_steps=args.steps, noisy_tv=args.noisy_tv, observer=observer)
+                              episode_steps=args.steps, noisy_tv=args.noisy_tv, observer=observer, data_root=args.data_root,
+                              starts=starts)
         written = recording.paths
     if args.json:
         print(json.dumps({k: v for k, v in result.items() if k != "episodes"}, indent=2))
         return 0
     name = args.checkpoint or args.agent
     print(f"{name}: {result['overall']['episodes']} episodes of {result['episode_steps']} steps")
+    for start in result.get("unnavigable_starts", []):
+        print(f"  not run: episode {start['episode_id']} of {start['scene']} starts off our navigable map at "
+              f"{start['position']} (mesh frame)")
     for scene, r in result["per_scene"].items():
         c, m = r["coverage"], r["explored_m2"]
-        print(f"  {Path(scene).parent.name:<16} coverage {c['mean']:.3f} ± {c['std']:.3f}   explored {m['mean']:.1f} ± {m['std']:.1f} m²")
+        print(f"  {scene_id(Path(scene)):<16} coverage {c['mean']:.3f} ± {c['std']:.3f}   explored {m['mean']:.1f} ± {m['std']:.1f} m²")
     c, m = result["overall"]["coverage"], result["overall"]["explored_m2"]
     print(f"  {'overall':<16} coverage {c['mean']:.3f} ± {c['std']:.3f}   explored {m['mean']:.1f} ± {m['std']:.1f} m²")
     mix = result["overall"]["action_fractions"]
@@ -332,7 +340,7 @@ def cmd_bench_train(args) -> int:
     result = bench_train(args.scenes, envs=args.envs, resolution=args.resolution, updates=args.updates, rounds=args.rounds,
                          seed=args.seed, bonuses=tuple(args.bonuses), hardware=_hardware(args),
                          precisions=tuple(args.precisions) if args.precisions else None, thread_policies=policies,
-                         background_load=args.background_load)
+                         background_load=args.background_load, data_root=args.data_root)
     print(json.dumps(result, indent=2) if args.json else result["table"])
     return 0
 
@@ -391,7 +399,8 @@ def cmd_bench_explore(args) -> int:
 
     methods = DEFAULT_METHODS if args.methods is None else tuple(m.strip() for m in args.methods.split(",") if m.strip())
     config = ExploreBenchConfig(methods=methods, seeds=args.seeds, steps=args.steps, envs=args.envs, resolution=args.resolution,
-                                train_scenes=args.train_scenes, test_scenes=args.test_scenes, episodes=args.episodes,
+                                train_scenes=args.train_scenes, test_scenes=args.test_scenes, data_root=args.data_root,
+                                episodes=args.episodes,
                                 episode_steps=args.episode_steps, lr=args.lr, entropy_coef=args.entropy_coef,
                                 rollout_steps=args.rollout_steps, recurrent=not args.feed_forward,
                                 train_noisy_tv=args.train_noisy_tv, reward=args.reward, eval_points=args.eval_points,
@@ -465,6 +474,8 @@ _COMMON_HELP = {
     "--seed": "seeds every random draw (the same seed gives the same result)",
     "--rollout-steps": "PPO rollout length per env (the paper: 128)",
     "--episode-steps": "steps per episode (Habitat: 500)",
+    "--data-root": "the folder of a habitat dataset named in the scenes (hm3d:val...), as downloaded for habitat-sim "
+                   "(default: $EME_NAV_DATA)",
 }
 # help for options that mean something particular in one command
 _HELP = {
@@ -480,12 +491,13 @@ _HELP = {
     ("train", "--out"): "the run's folder (config, metrics, TensorBoard logs, checkpoints)",
     ("eval", "--checkpoint"): "a trained run: its folder RUN or its checkpoint RUN/ckpt.pt",
     ("eval", "--agent"): "a reference agent instead of a checkpoint",
-    ("eval", "--scenes"): "a split name (test), a folder of scenes or a scene",
+    ("eval", "--scenes"): "a split name (test), a folder of scenes, a scene or a habitat dataset split (hm3d:val)",
     ("eval", "--seed"): "seeds the start poses and the policy's action draws",
     ("record", "--out"): "the Rerun recording (.rrd) to write",
     ("bench render", "scene"): "a mesh file or an MP3D-style scene folder",
     ("bench render", "--sizes"): "square image sizes to measure, in pixels",
-    ("bench train", "--scenes"): "the scenes the environments run in (a split, a folder or a scene)",
+    ("bench train", "--scenes"): "the scenes the environments run in (a split, a folder, a scene or a dataset split)",
+    ("bench distributed", "--scenes"): "the scenes every rank's environments run in (a split, a folder or a scene)",
     ("bench train", "--rounds"): "rounds of every variant taking turns (the median round is reported)",
     ("bench train", "--bonuses"): "bonuses to measure beside plain PPO (none)",
     ("bench explore", "--seeds"): "seeds 0..N-1 of every method",
@@ -557,7 +569,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr = sub.add_parser("train", help="reward-free PPO with an exploration bonus on training scenes")
     tr.add_argument("--bonus", default="eme", help="none, eme, eme-static, eme-ep, icm, rnd, ride, ride-noep, noveld, "
                     "noveld-noep, e3b, liberty (docs/learning.md, docs/baselines.md)")
-    tr.add_argument("--scenes", default="train", help="a split name, a folder of scenes, or a scene")
+    tr.add_argument("--scenes", default="train", help="a split name, a folder of scenes, a scene, or a habitat dataset "
+                    "split: hm3d:train|val|minival, mp3d:train|val|test, gibson, replica (docs/datasets.md)")
+    tr.add_argument("--data-root")
     tr.add_argument("--steps", type=int, default=100_000, help="environment steps over all envs")
     tr.add_argument("--envs", type=int, default=8)
     tr.add_argument("--seed", type=int, default=0)
@@ -605,6 +619,9 @@ def build_parser() -> argparse.ArgumentParser:
     who.add_argument("--checkpoint")
     who.add_argument("--agent", choices=["random", "frontier"])
     ev.add_argument("--scenes", default="test")
+    ev.add_argument("--data-root")
+    ev.add_argument("--episodes-file", metavar="FILE.json.gz", help="evaluate from a habitat-lab PointNav/ObjectNav episode "
+                    "file's starts (every episode on --scenes; --episodes is then unused)")
     ev.add_argument("--episodes", type=int, default=3, help="episodes per scene")
     ev.add_argument("--steps", type=int, default=500, help="episode length")
     ev.add_argument("--seed", type=int, default=0)
@@ -654,6 +671,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     bt = bench.add_parser("train", help="steps/s of the env alone, PPO and PPO + bonus, side by side")
     bt.add_argument("--scenes", default="train")
+    bt.add_argument("--data-root")
     bt.add_argument("--envs", type=int, default=8)
     bt.add_argument("--resolution", type=int, default=64)
     bt.add_argument("--updates", type=int, default=3, help="timed updates per run and round")
@@ -700,6 +718,7 @@ def build_parser() -> argparse.ArgumentParser:
     bx.add_argument("--resolution", type=int, default=64)
     bx.add_argument("--train-scenes", default="train")
     bx.add_argument("--test-scenes", default="test")
+    bx.add_argument("--data-root")
     bx.add_argument("--episodes", type=int, default=3, help="evaluation episodes per test scene")
     bx.add_argument("--episode-steps", type=int, default=500)
     bx.add_argument("--lr", type=float, default=None, help="PPO learning rate (default: the paper's 7e-5)")
@@ -744,6 +763,18 @@ def build_parser() -> argparse.ArgumentParser:
 OUT_IS_A_FILE = {"topdown", "record"}  # the commands whose --out names a file; every other --out is a folder
 
 
+def check_scenes(args) -> None:
+    """Resolve habitat dataset splits (``hm3d:val``) before any work starts: a wrong root or a
+    half-downloaded split fails in one line, not after the first training run."""
+    from eme_nav.scene.catalog import list_scenes
+    from eme_nav.scene.datasets import is_dataset_spec
+
+    for key in ("scenes", "train_scenes", "test_scenes"):
+        spec = getattr(args, key, None)
+        if isinstance(spec, str) and is_dataset_spec(spec):
+            list_scenes(spec, getattr(args, "data_root", None))
+
+
 def check_outputs(args) -> None:
     """Refuse an output path of the wrong kind before any work starts (not after an hour of it)."""
     out = getattr(args, "out", None)
@@ -781,6 +812,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         check_outputs(args)
+        check_scenes(args)
         return int(args.func(args) or 0)
     except TrainingInterrupted as exc:
         from eme_nav.rl.distributed import launched_by_torchrun, process_rank

@@ -180,3 +180,93 @@ def test_gibson_and_replica_layouts(tmp_path):
     assert [p.name for p in list_scenes("gibson:all", gibson)] == ["Allensville.glb"]
     with pytest.raises(SceneError, match="found 0 scenes"):
         list_scenes("replica", gibson)
+
+
+# ----------------------------------------------------------------------------- habitat episode starts
+
+
+def test_habitat_frame_both_ways():
+    from eme_nav.scene.episodes import habitat_rotation_to_yaw, habitat_to_mesh, mesh_to_habitat, yaw_to_habitat_rotation
+
+    mesh = np.array([[1.0, 2.0, 3.0], [-4.0, 0.5, 0.1]])
+    assert np.allclose(mesh_to_habitat(mesh), [[1.0, 3.0, -2.0], [-4.0, 0.1, -0.5]])
+    assert np.allclose(habitat_to_mesh(mesh_to_habitat(mesh)), mesh)
+    assert habitat_rotation_to_yaw([0, 0, 0, 1]) == pytest.approx(90.0)  # habitat's -Z is the mesh's +Y
+    s = np.sqrt(0.5)
+    assert habitat_rotation_to_yaw([0, s, 0, s]) == pytest.approx(180.0)  # +90 deg about +Y: facing habitat -X
+    for yaw in (0.0, 37.5, 90.0, 181.0, 359.0):
+        assert habitat_rotation_to_yaw(yaw_to_habitat_rotation(yaw)) == pytest.approx(yaw % 360, abs=1e-9)
+        # the heading's vector agrees with the position conversion
+        forward_mesh = np.array([np.cos(np.radians(yaw)), np.sin(np.radians(yaw)), 0.0])
+        x, y, z, w = yaw_to_habitat_rotation(yaw)
+        theta = 2 * np.arctan2(y, w)
+        assert np.allclose(mesh_to_habitat(forward_mesh), [-np.sin(theta), 0.0, -np.cos(theta)], atol=1e-9)
+
+
+def _write_episodes(path, episodes, top_level=True):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with gzip.open(path, "wt") as f:
+        json.dump({"episodes": episodes if top_level else []}, f)
+    if not top_level:
+        (path.parent / "content").mkdir()
+        with gzip.open(path.parent / "content" / "cccValOne.json.gz", "wt") as f:
+            json.dump({"episodes": episodes}, f)
+    return path
+
+
+EPISODES = [
+    {"episode_id": "0", "scene_id": "hm3d/val/00800-cccValOne/cccValOne.basis.glb", "start_position": [2.0, 0.0, -2.0],
+     "start_rotation": [0.0, 0.0, 0.0, 1.0], "info": {"geodesic_distance": 3.0}, "goals": [{"position": [5, 0, -4]}]},
+    {"episode_id": "1", "scene_id": "hm3d/val/00800-cccValOne/cccValOne.basis.glb", "start_position": [6.0, 0.0, -4.5],
+     "start_rotation": [0.0, 0.7071068, 0.0, 0.7071068]},
+    {"episode_id": "2", "scene_id": "hm3d/val/00800-cccValOne/cccValOne.basis.glb", "start_position": [30.0, 0.0, -30.0],
+     "start_rotation": [0.0, 0.0, 0.0, 1.0]},
+]
+
+
+def test_read_episodes_top_level_and_content(tmp_path):
+    from eme_nav.scene.episodes import read_episodes
+
+    for top in (True, False):
+        starts = read_episodes(_write_episodes(tmp_path / str(top) / "val" / "val.json.gz", EPISODES, top))
+        assert [s.episode_id for s in starts] == ["0", "1", "2"]
+        assert starts[0].scene == "cccValOne" and starts[0].position == (2.0, 2.0, 0.0) and starts[0].yaw_deg == pytest.approx(90)
+        assert starts[1].position == (6.0, 4.5, 0.0) and starts[1].yaw_deg == pytest.approx(180)
+
+
+def test_bad_episode_files(tmp_path):
+    from eme_nav.scene.episodes import read_episodes
+
+    (tmp_path / "plain.json.gz").write_text("not gzip")
+    with pytest.raises(SceneError, match="not a gzipped JSON episode file"):
+        read_episodes(tmp_path / "plain.json.gz")
+    with pytest.raises(SceneError, match="episode file not found"):
+        read_episodes(tmp_path / "missing.json.gz")
+    bad = [{"episode_id": "7", "scene_id": "x.glb", "start_position": [1, 2], "start_rotation": [0, 0, 0, 1]}]
+    with pytest.raises(SceneError, match="episode 0 .*start_position"):
+        read_episodes(_write_episodes(tmp_path / "bad" / "val.json.gz", bad))
+    with pytest.raises(SceneError, match="holds no episodes"):
+        read_episodes(_write_episodes(tmp_path / "empty" / "val.json.gz", []))
+
+
+def test_eval_from_habitat_starts(hm3d_root, tmp_path, capsys):
+    from eme_nav.cli import main
+
+    path = _write_episodes(tmp_path / "val" / "val.json.gz", EPISODES)
+    assert main(["eval", "--agent", "random", "--scenes", "hm3d:val", "--data-root", str(hm3d_root),
+                 "--episodes-file", str(path), "--steps", "3", "--quiet", "--out", str(tmp_path / "out")]) == 0
+    printed = capsys.readouterr().out
+    assert "2 episodes of 3 steps" in printed
+    assert "not run: episode 2 of cccValOne starts off our navigable map" in printed
+    result = json.loads((tmp_path / "out" / "eval.json").read_text())
+    assert [e["episode_id"] for e in result["episodes"]] == ["0", "1"]
+    assert result["unnavigable_starts"] == [{"episode_id": "2", "scene": "cccValOne", "position": [30.0, 30.0, 0.0]}]
+    assert result["episode_starts"] == 3
+
+
+def test_cli_refuses_a_missing_split_before_work(tmp_path, capsys):
+    from eme_nav.cli import main
+
+    assert main(["train", "--scenes", "mp3d:val", "--data-root", str(tmp_path), "--out", str(tmp_path / "run")]) != 0
+    err = capsys.readouterr().err
+    assert "found 0 of the split's 11 scenes" in err and not (tmp_path / "run").exists()

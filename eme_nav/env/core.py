@@ -64,9 +64,9 @@ def action_space(config: EnvConfig) -> spaces.Discrete:
 class ExploreCore:
     """N agents on lazily loaded worlds; both environments delegate here."""
 
-    def __init__(self, scenes, num_agents: int, config: EnvConfig):
+    def __init__(self, scenes, num_agents: int, config: EnvConfig, data_root: str | None = None):
         self.config = config
-        self.scene_paths: list[Path] = list_scenes(scenes)
+        self.scene_paths: list[Path] = list_scenes(scenes, data_root)
         self._worlds: dict[int, int] = {}  # scene index -> index in the simulator's world list
         self._world_list: list[World] = []
         self.sim: Simulator | None = None
@@ -81,6 +81,10 @@ class ExploreCore:
             self._worlds[scene] = len(self._world_list)
             self._world_list.append(World.load(self.scene_paths[scene], self.config.sim))
         return self._worlds[scene]
+
+    def world(self, scene: int) -> World:
+        """Scene ``scene``'s world (its navigable map, its mesh), loaded on first use."""
+        return self._world_list[self.world_index(scene)]
 
     def preload(self) -> None:
         """Load every scene now, so that no episode reset stalls on loading one later."""

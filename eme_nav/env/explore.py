@@ -116,6 +116,9 @@ class ExploreEnv(gym.Env):
     For CNN learners such as Stable-Baselines3, wrap the env in
     :class:`eme_nav.env.wrappers.ImageObservation` (docs/sb3.md).
 
+    ``scenes`` may name a habitat dataset split (``"hm3d:val"``, ``"mp3d:train"``) read under
+    ``data_root`` (default ``$EME_NAV_DATA``; docs/datasets.md).
+
     ``reset(options=...)`` accepts ``scene`` (index or path), ``position`` and ``yaw``.
     """
 
@@ -126,12 +129,12 @@ class ExploreEnv(gym.Env):
                  resolution: int | None = None, hfov: float | None = None, sensor_height: float | None = None,
                  max_depth: float | None = None, forward_step: float | None = None, turn_angle: float | None = None,
                  allow_stop: bool | None = None, noisy_tv: bool | None = None, semantic: bool | None = None,
-                 max_steps: int | None = None, reward: str | None = None):
+                 max_steps: int | None = None, reward: str | None = None, data_root: str | None = None):
         self.config = _build_config(config, resolution=resolution, hfov=hfov, sensor_height=sensor_height,
                                     max_depth=max_depth, forward_step=forward_step, turn_angle=turn_angle,
                                     allow_stop=allow_stop, noisy_tv=noisy_tv, semantic=semantic,
                                     max_steps=max_steps, reward=reward)
-        self.core = ExploreCore(scenes, 1, self.config)
+        self.core = ExploreCore(scenes, 1, self.config, data_root)
         self.observation_space = observation_space(self.config)
         self.action_space = action_space(self.config)
         self.render_mode = render_mode

@@ -15,6 +15,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from eme_nav.env.core import EnvConfig, ExploreCore, action_space, observation_space
+from eme_nav.errors import ConfigError
 
 
 class ExploreVectorEnv(VectorEnv):
@@ -22,17 +23,20 @@ class ExploreVectorEnv(VectorEnv):
 
     With ``autoreset=False`` finished episodes are left as they are (``AutoresetMode.DISABLED``):
     the simulator still holds each agent's path and explored map, e.g. for drawing them.
+    ``reset(options={"starts": [{"position": ..., "yaw": ...}, ...]})`` starts each env where its
+    entry says (one per env; habitat's episode starts in evaluation).
     """
 
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
 
-    def __init__(self, num_envs: int, scenes="train", config: EnvConfig | None = None, autoreset: bool = True):
+    def __init__(self, num_envs: int, scenes="train", config: EnvConfig | None = None, autoreset: bool = True,
+                 data_root: str | None = None):
         self.config = config or EnvConfig()
         self.autoreset = autoreset
         if not autoreset:  # the caller resets; finished agents keep their episode for inspection
             self.metadata = {**self.metadata, "autoreset_mode": AutoresetMode.DISABLED}
         self.num_envs = int(num_envs)
-        self.core = ExploreCore(scenes, self.num_envs, self.config)
+        self.core = ExploreCore(scenes, self.num_envs, self.config, data_root)
         self.single_observation_space = observation_space(self.config)
         self.single_action_space = action_space(self.config)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
@@ -47,8 +51,11 @@ class ExploreVectorEnv(VectorEnv):
             self._rngs = [np.random.default_rng(s) for s in seeds]
         else:
             self._rngs = [np.random.default_rng(s) for s in seed]
+        starts = (options or {}).get("starts")  # one options dict per env, e.g. habitat's episode starts
+        if starts is not None and len(starts) != self.num_envs:
+            raise ConfigError(f"reset option starts has {len(starts)} entries for {self.num_envs} envs: give one per env")
         for i in range(self.num_envs):
-            self.core.reset_agent(i, self._rngs[i], options)
+            self.core.reset_agent(i, self._rngs[i], {**(options or {}), **starts[i]} if starts is not None else options)
         views = self.core.observe()
         return self._batch(views), self._infos(np.zeros(self.num_envs, bool))
 

@@ -58,7 +58,8 @@ class ExploreBenchConfig:
         seeds: seeds 0 .. seeds-1 for every method.
         steps: training steps per learned run (over all envs).
         envs: training envs. resolution: image size of the policy and the bonus.
-        train_scenes / test_scenes: split names or folders.
+        train_scenes / test_scenes: split names or folders (or habitat dataset splits such as hm3d:val).
+        data_root: where dataset splits are read (None: ``$EME_NAV_DATA``).
         episodes: evaluation episodes per test scene (run side by side), of ``episode_steps``.
         lr / entropy_coef: PPO overrides (``None``: the paper's Table 8, as every other setting).
         rollout_steps: PPO rollout length (128, Table 8; tiny benchmarks shorten it).
@@ -92,6 +93,7 @@ class ExploreBenchConfig:
     resolution: int = 64
     train_scenes: str = "train"
     test_scenes: str = "test"
+    data_root: str | None = None
     episodes: int = 3
     episode_steps: int = 500
     lr: float | None = None
@@ -143,7 +145,7 @@ class ExploreBenchConfig:
         ppo = PPOConfig(num_steps=self.rollout_steps, lr=base.lr if self.lr is None else self.lr,
                         entropy_coef=base.entropy_coef if self.entropy_coef is None else self.entropy_coef,
                         num_minibatches=min(base.num_minibatches, self.envs * self.rollout_steps // 2))
-        config = TrainConfig(scenes=self.train_scenes, bonus=method, total_steps=self.steps, num_envs=self.envs, seed=seed,
+        config = TrainConfig(scenes=self.train_scenes, data_root=self.data_root, bonus=method, total_steps=self.steps, num_envs=self.envs, seed=seed,
                              resolution=self.resolution, recurrent=self.recurrent, episode_steps=self.episode_steps,
                              noisy_tv=self.train_noisy_tv, reward=self.reward, ppo=ppo,
                              bonus_coef=None if method == "none" else self.bonus_coef,
@@ -255,7 +257,7 @@ def _run_job(config: ExploreBenchConfig, out: Path, method: str, seed: int, hard
     for name, noisy in (("clean", False), ("noisy", True)):
         if not (d / f"eval_{name}.json").exists():
             result = evaluate(agent, config.test_scenes, config.episodes, seed, env_config, out=d / f"eval_{name}",
-                              progress=False, episode_steps=config.episode_steps, noisy_tv=noisy)
+                              progress=False, episode_steps=config.episode_steps, noisy_tv=noisy, data_root=config.data_root)
             write_json_atomic(result, d / f"eval_{name}.json")
     if method in BONUSES:
         _curve_points(config, d, cfg, hardware)
@@ -280,7 +282,8 @@ def _curve_points(config: ExploreBenchConfig, run: Path, cfg: TrainConfig, hardw
             result = json.loads((run / "eval_clean.json").read_text())
         else:
             result = evaluate(PolicyAgent(kept_checkpoint(run, update), hardware), config.test_scenes, config.curve_episodes,
-                              cfg.seed, cfg.env_config(), progress=False, episode_steps=config.episode_steps)
+                              cfg.seed, cfg.env_config(), progress=False, episode_steps=config.episode_steps,
+                              data_root=config.data_root)
         path.parent.mkdir(exist_ok=True)
         write_json_atomic({"update": update, "global_step": update * cfg.num_envs * cfg.ppo.num_steps,
                            "episodes_per_scene": result["episodes_per_scene"], "overall": result["overall"],
@@ -307,7 +310,7 @@ def _measure_sps(config: ExploreBenchConfig, out: Path, hardware: Hardware) -> N
 
     bonuses = ("none", *[m for m in config.learned if m != "none"])
     result = bench_train(config.train_scenes, envs=config.envs, resolution=config.resolution, updates=config.sps_updates,
-                         rounds=config.sps_rounds, bonuses=bonuses, hardware=hardware)
+                         rounds=config.sps_rounds, bonuses=bonuses, hardware=hardware, data_root=config.data_root)
     write_json_atomic({k: v for k, v in result.items() if k != "table"}, out / "sps.json")
 
 

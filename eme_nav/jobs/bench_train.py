@@ -67,7 +67,7 @@ def _spin() -> None:  # a busy core, as a test suite or another job beside train
 def bench_train(scenes: str = "train", envs: int = 8, resolution: int = 64, updates: int = 3, rounds: int = 2,
                 seed: int = 0, bonuses: tuple[str, ...] = ("none", "eme"), hardware: Hardware = Hardware(),
                 precisions: tuple[str, ...] | None = None, thread_policies: tuple[tuple[int, int], ...] | None = None,
-                background_load: int = 0) -> dict:
+                background_load: int = 0, data_root: str | None = None) -> dict:
     """Steps/s and seconds per phase of every variant, with the environment alone as the yardstick.
 
     Variants are every bonus under every precision in ``precisions`` and every ``(rollout
@@ -75,7 +75,7 @@ def bench_train(scenes: str = "train", envs: int = 8, resolution: int = 64, upda
     learner threads ``None``: the automatic choice). A variant's learner threads are reported
     as the mean count its updates used.
     """
-    config = TrainConfig(scenes=scenes, num_envs=envs, resolution=resolution, seed=seed)
+    config = TrainConfig(scenes=scenes, data_root=data_root, num_envs=envs, resolution=resolution, seed=seed)
     settings = [replace(hardware, precision=p, rollout_threads=r, torch_threads=u)
                 for p in (precisions or (hardware.precision,))
                 for r, u in (thread_policies or ((hardware.rollout_threads, hardware.torch_threads),))]

@@ -22,10 +22,12 @@ from eme_nav.bonus.base import Bonus
 from eme_nav.bonus.registry import make_bonus
 from eme_nav.env.core import EnvConfig
 from eme_nav.env.vector import ExploreVectorEnv
-from eme_nav.errors import ConfigError
+from eme_nav.errors import ConfigError, SceneError
 from eme_nav.rl.encoder import decode_observations, pack_observations
 from eme_nav.rl.hardware import Hardware, place, torch_threads
 from eme_nav.scene.catalog import list_scenes
+from eme_nav.scene.datasets import scene_id
+from eme_nav.scene.episodes import EpisodeStart
 from eme_nav.sim.agent import ACTIONS
 from eme_nav.training.train import TrainConfig, build_policy, load_checkpoint, write_json_atomic
 from eme_nav.viz.plots import plot_curves, save_figure
@@ -116,6 +118,7 @@ class Episode:
     actions: dict[str, int]  # how often each action was taken: a policy that spins shows here
     curve: list[float]  # coverage after each step (index 0: after the first view)
     screen_in_view: float | None = None  # with the Noisy-TV: share of steps with the screen in sight
+    episode_id: str | None = None  # the habitat episode it started from (--episodes-file)
 
 
 def make_agent(checkpoint: str | Path | None, agent: str | None, hardware: Hardware = Hardware()):
@@ -132,7 +135,8 @@ def make_agent(checkpoint: str | Path | None, agent: str | None, hardware: Hardw
 
 def evaluate(agent, scenes, episodes: int, seed: int, env_config: EnvConfig, out: str | Path | None = None,
              progress: bool = True, episode_steps: int | None = None, noisy_tv: bool = False,
-             observer: EpisodeObserver | None = None, sheet_every: int = 50) -> dict:
+             observer: EpisodeObserver | None = None, sheet_every: int = 50, data_root: str | Path | None = None,
+             starts: list[EpisodeStart] | None = None) -> dict:
     """Per-scene and overall coverage ratio and explored m² (mean ± std over episodes).
 
     ``noisy_tv`` puts the Noisy-TV screen in every scene (and counts the steps it is in sight);
@@ -140,30 +144,69 @@ def evaluate(agent, scenes, episodes: int, seed: int, env_config: EnvConfig, out
     With ``out``: ``eval.json``; per episode a top-down map (``maps/``) and a contact sheet of
     every ``sheet_every``-th RGB frame (``sheets/``); per scene a coverage-over-time plot
     (``coverage/``).
+
+    ``starts`` (habitat's episode starts, :func:`eme_nav.scene.episodes.read_episodes`) replace
+    the sampled ones: every start on one of ``scenes`` is an episode (``episodes`` is then
+    unused); a start off the navigable map is listed under ``unnavigable_starts``, not moved.
     """
     if episodes < 1:
         raise ConfigError(f"--episodes must be >= 1, got {episodes}")
     threads = agent.hardware.rollout_threads if isinstance(agent, PolicyAgent) else 1
     with torch_threads(threads):  # the policy acts between ray casts, as in a training rollout
         return _evaluate(agent, scenes, episodes, seed, env_config, out, progress, episode_steps, noisy_tv, observer,
-                         sheet_every)
+                         sheet_every, data_root, starts)
+
+
+def _scene_env(scene: Path, episodes: int, env_config: EnvConfig, starts: list[EpisodeStart] | None,
+               unnavigable: list[dict]) -> tuple[ExploreVectorEnv | None, dict | None]:
+    """The scene's env and its reset options: ``episodes`` sampled starts, or the navigable ones
+    of ``starts`` (the others go to ``unnavigable``)."""
+    if starts is None:
+        return ExploreVectorEnv(episodes, scene, env_config, autoreset=False), None
+    env = ExploreVectorEnv(len(starts), scene, env_config, autoreset=False)
+    world = env.core.world(0)
+    if world.scene.up_axis != "z" or world.scene.unit_scale != 1.0:
+        raise SceneError(f"{scene} was loaded {world.scene.up_axis}-up at scale {world.scene.unit_scale:g}, but habitat's "
+                         "episode starts are in the Z-up metre frame of MP3D/Gibson/HM3D meshes: the loader misread the axes")
+    good = [s for s in starts if world.navmap.is_navigable(np.array(s.position))]
+    unnavigable += [{"episode_id": s.episode_id, "scene": s.scene, "position": list(s.position)} for s in starts if s not in good]
+    if not good:
+        return None, None
+    if len(good) < len(starts):
+        env = ExploreVectorEnv(len(good), scene, env_config, autoreset=False)
+    return env, {"starts": [{"position": s.position, "yaw": s.yaw_deg, "episode_id": s.episode_id} for s in good]}
 
 
 def _evaluate(agent, scenes, episodes: int, seed: int, env_config: EnvConfig, out: str | Path | None, progress: bool,
-              episode_steps: int | None, noisy_tv: bool, observer: EpisodeObserver | None, sheet_every: int) -> dict:
+              episode_steps: int | None, noisy_tv: bool, observer: EpisodeObserver | None, sheet_every: int,
+              data_root: str | Path | None, starts: list[EpisodeStart] | None) -> dict:
     if sheet_every < 1:
         raise ConfigError(f"sheet_every must be >= 1, got {sheet_every}")
     if episode_steps is not None:
         env_config = replace(env_config, max_steps=episode_steps)
     # the screen is on exactly when asked, whatever the checkpoint was trained with
     env_config = replace(env_config, sim=replace(env_config.sim, noisy_tv=noisy_tv))
-    paths = list_scenes(scenes)
+    paths = list_scenes(scenes, data_root)
+    by_scene: dict[str, list[EpisodeStart]] = {}
+    if starts is not None:
+        for s in starts:
+            by_scene.setdefault(s.scene, []).append(s)
+        ours = {scene_id(p) for p in paths}
+        if not ours & set(by_scene):
+            raise SceneError(f"none of the {len(starts)} episode starts is on one of the {len(paths)} scenes of {scenes!r} "
+                             f"(the file names {', '.join(sorted(by_scene)[:3])}...): give the split the episode file is for")
+        paths = [p for p in paths if scene_id(p) in by_scene]
+    unnavigable: list[dict] = []
     out = Path(out) if out is not None else None
     episodes_out: list[Episode] = []
     bar = tqdm(total=len(paths) * env_config.max_steps, unit="step", desc="eval", disable=not progress)
     for k, scene in enumerate(paths):
-        env = ExploreVectorEnv(episodes, scene, env_config, autoreset=False)
-        obs, info = env.reset(seed=seed + k)
+        env, options = _scene_env(scene, episodes, env_config, by_scene.get(scene_id(scene)) if starts is not None else None,
+                                  unnavigable)
+        if env is None:
+            bar.update(env_config.max_steps)
+            continue
+        obs, info = env.reset(seed=seed + k, options=options)
         agent.reset(env, seed + k)
         if observer is not None:
             observer.begin(scene, env, obs, info)
@@ -190,24 +233,27 @@ def _evaluate(agent, scenes, episodes: int, seed: int, env_config: EnvConfig, ou
             observer.end(env)
         curves = np.stack(curves, 1)
         if out is not None:
-            plot_curves({f"episode {i}": c for i, c in enumerate(curves)}, out / "coverage" / f"{scene.parent.name}.png",
-                        "step", "coverage ratio", f"coverage on {scene.parent.name}")
+            plot_curves({f"episode {i}": c for i, c in enumerate(curves)}, out / "coverage" / f"{scene_id(scene)}.png",
+                        "step", "coverage ratio", f"coverage on {scene_id(scene)}")
         for i, a in enumerate(agents):
             episodes_out.append(Episode(str(scene), i, float(info["coverage"][i]), float(info["explored_m2"][i]),
                                         float(info["explorable_m2"][i]), a.steps, a.collisions,
                                         {name: int(taken[i, k]) for name, k in ACTIONS.items()},
                                         [round(float(c), 4) for c in curves[i]],
-                                        round(screen_steps[i] / max(1, a.steps), 4) if noisy_tv else None))
+                                        round(screen_steps[i] / max(1, a.steps), 4) if noisy_tv else None,
+                                        options["starts"][i]["episode_id"] if options else None))
             if out is not None:
                 nav = env.core.sim.worlds[a.world].navmap
-                save_figure(map_figure(nav, a.state.storey, f"{scene.parent.name}, episode {i}", a.coverage.explored(0),
+                save_figure(map_figure(nav, a.state.storey, f"{scene_id(scene)}, episode {i}", a.coverage.explored(0),
                                        np.array(a.path), nav.explorable_mask(a.start)),
-                            out / "maps" / f"{scene.parent.name}_ep{i}.png")
+                            out / "maps" / f"{scene_id(scene)}_ep{i}.png")
                 sheet = contact_sheet([f[i] for _, f in frames], [f"step {t}" for t, _ in frames])
-                write_png(out / "sheets" / f"{scene.parent.name}_ep{i}.png", sheet)
+                write_png(out / "sheets" / f"{scene_id(scene)}_ep{i}.png", sheet)
     bar.close()
     result = summarize(episodes_out)
     result.update(seed=seed, episodes_per_scene=episodes, episode_steps=env_config.max_steps, noisy_tv=noisy_tv)
+    if starts is not None:
+        result.update(episodes_per_scene=None, episode_starts=len(starts), unnavigable_starts=unnavigable)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         write_json_atomic(result, out / "eval.json")

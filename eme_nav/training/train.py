@@ -53,7 +53,9 @@ class TrainConfig:
     """A training run.
 
     Attributes:
-        scenes: training scenes (a split name such as ``train``, a folder, or a scene).
+        scenes: training scenes (a split name such as ``train``, a folder, a scene, or a habitat
+            dataset split such as ``hm3d:train``).
+        data_root: where dataset splits are read (None: ``$EME_NAV_DATA``; docs/datasets.md).
         bonus: a name from :data:`eme_nav.bonus.registry.BONUSES` (``none`` is plain PPO).
         total_steps: environment steps over all envs.
         num_envs: agents stepped together (one ray cast per scene per step).
@@ -83,6 +85,7 @@ class TrainConfig:
     """
 
     scenes: str = "train"
+    data_root: str | None = None
     bonus: str = "eme"
     total_steps: int = 100_000
     num_envs: int = 8
@@ -472,7 +475,7 @@ def _train(config: TrainConfig, out: Path, resume: bool, progress: bool, hardwar
     local = state["other_ranks"][group.rank - 1] if state is not None and group.rank > 0 else state
 
     ppo = config.ppo
-    scenes = split_for_rank(list_scenes(config.scenes), group.rank, group.world_size)
+    scenes = split_for_rank(list_scenes(config.scenes, config.data_root), group.rank, group.world_size)
     envs = ExploreVectorEnv(config.num_envs, scenes, config.env_config())
     if config.preload_scenes:
         envs.core.preload()
