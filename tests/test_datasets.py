@@ -182,6 +182,61 @@ def test_gibson_and_replica_layouts(tmp_path):
         list_scenes("replica", gibson)
 
 
+_QUADS = np.array([[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]])  # outward
+
+
+def _quad_box(lo, hi):
+    corners = np.array([[(hi if i & 1 else lo)[0], (hi if i & 2 else lo)[1], (hi if i & 4 else lo)[2]] for i in range(8)], float)
+    return corners, _QUADS
+
+
+def write_quad_ply(path, boxes, object_ids=None):
+    """A binary PLY of quads (4-index faces) with vertex colours and, optionally, a per-face ``object_id``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    verts, quads, ids = [], [], []
+    for k, (lo, hi) in enumerate(boxes):
+        v, q = _quad_box(np.asarray(lo, float), np.asarray(hi, float))
+        quads.append(q + 8 * k)
+        verts.append(v)
+        ids += [object_ids[k] if object_ids else 0] * 6
+    verts, quads = np.concatenate(verts), np.concatenate(quads)
+    header = ["ply", "format binary_little_endian 1.0", f"element vertex {len(verts)}", "property float x", "property float y",
+              "property float z", "property uchar red", "property uchar green", "property uchar blue",
+              f"element face {len(quads)}", "property list uchar int vertex_indices"]
+    header += ["property int object_id"] if object_ids else []
+    vertex = np.zeros(len(verts), [("p", "<f4", 3), ("c", "u1", 3)])
+    vertex["p"], vertex["c"] = verts, (150, 120, 90)
+    face = np.zeros(len(quads), [("n", "u1"), ("i", "<i4", 4)] + ([("o", "<i4")] if object_ids else []))
+    face["n"], face["i"] = 4, quads
+    if object_ids:
+        face["o"] = ids
+    path.write_bytes(("\n".join(header + ["end_header"]) + "\n").encode() + vertex.tobytes() + face.tobytes())
+    return path
+
+
+def test_replica_quad_mesh_and_semantics(tmp_path):
+    boxes = [((-0.1, -0.1, -0.2), (8.1, 6.1, 0.0)), ((-0.1, -0.1, 0.0), (0.0, 6.1, 2.5)), ((8.0, -0.1, 0.0), (8.1, 6.1, 2.5)),
+             ((0.0, -0.1, 0.0), (8.0, 0.0, 2.5)), ((0.0, 6.0, 0.0), (8.0, 6.1, 2.5)), ((3.0, 2.0, 0.0), (4.0, 3.0, 0.7))]
+    scene_dir = tmp_path / "replica" / "room_0"
+    write_quad_ply(scene_dir / "mesh.ply", boxes)
+    write_quad_ply(scene_dir / "habitat" / "mesh_semantic.ply", boxes, [1, 2, 2, 2, 2, 3])
+    (scene_dir / "habitat" / "info_semantic.json").write_text(json.dumps({
+        "classes": [{"id": 40, "name": "floor"}, {"id": 93, "name": "wall"}, {"id": 80, "name": "table"}],
+        "objects": [{"id": 1, "class_id": 40, "class_name": "floor"}, {"id": 2, "class_id": 93, "class_name": "wall"},
+                    {"id": 3, "class_id": 80, "class_name": "table"}], "gravity_dir": [0, 0, -1]}))
+    (scene_dir / "textures").mkdir()  # the HDR ptex textures are not read
+    [path] = list_scenes("replica", tmp_path / "replica")
+    scene = load_scene(path)
+    assert scene.num_triangles == 2 * 6 * len(boxes)
+    assert set(np.unique(scene.face_instance)) == {1, 2, 3}
+    table_top = (scene.face_normals[:, 2] > 0.9) & np.isclose(scene.vertices[scene.faces][:, :, 2].min(1), 0.7)
+    assert table_top.sum() == 2 and (scene.face_instance[table_top] == 3).all()
+    assert scene.category_names[scene.instance_category[3]] == "table"
+    (scene_dir / "habitat" / "info_semantic.json").write_text('{"classes": []}')
+    with pytest.raises(SceneError, match="not Replica's info_semantic.json"):
+        load_scene(path)
+
+
 # ----------------------------------------------------------------------------- habitat episode starts
 
 
@@ -270,3 +325,16 @@ def test_cli_refuses_a_missing_split_before_work(tmp_path, capsys):
     assert main(["train", "--scenes", "mp3d:val", "--data-root", str(tmp_path), "--out", str(tmp_path / "run")]) != 0
     err = capsys.readouterr().err
     assert "found 0 of the split's 11 scenes" in err and not (tmp_path / "run").exists()
+
+
+def test_vector_env_starts_each_env_where_told(hm3d_root):
+    from eme_nav.env.vector import ExploreVectorEnv
+    from eme_nav.errors import ConfigError
+
+    env = ExploreVectorEnv(2, "hm3d:val", autoreset=False, data_root=str(hm3d_root))
+    env.reset(seed=0, options={"starts": [{"position": (2.0, 2.0, 0.0), "yaw": 90.0}, {"position": (6.0, 4.5, 0.0), "yaw": 180.0}]})
+    states = [a.state for a in env.core.sim.agents]
+    assert [tuple(np.round(s.position[:2], 3)) for s in states] == [(2.0, 2.0), (6.0, 4.5)]
+    assert [s.yaw_deg for s in states] == [90.0, 180.0]
+    with pytest.raises(ConfigError, match="starts has 1 entries for 2 envs"):
+        env.reset(seed=0, options={"starts": [{"position": (2.0, 2.0, 0.0)}]})

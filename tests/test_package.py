@@ -49,9 +49,12 @@ def installed_wheel(tmp_path_factory) -> Path:
 
 def test_the_wheel_carries_the_shipped_splits_and_evaluates_on_test_from_anywhere(installed_wheel, tmp_path):
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", SCENES_ENV)}
-    where = _run([installed_wheel / "bin" / "python", "-c", "import eme_nav, eme_nav.scene.catalog as c; print(eme_nav.__file__); print(c.shipped_scenes_dir())"],
+    where = _run([installed_wheel / "bin" / "python", "-c", "import eme_nav, eme_nav.scene.catalog as c, eme_nav.scene.datasets as d; "
+                  "print(eme_nav.__file__); print(c.shipped_scenes_dir()); print(*(len(d.split_ids('mp3d', s)) for s in ('train', 'val', 'test')), sep=',')"],
                  tmp_path, env=env)
-    module, scenes = where.stdout.split()
+    assert where.returncode == 0, where.stderr
+    module, scenes, mp3d_splits = where.stdout.split()
+    assert mp3d_splits == "61,11,18", where.stdout + where.stderr  # the split lists travel as package data
     assert Path(module).is_relative_to(installed_wheel) and Path(scenes).is_relative_to(installed_wheel), where.stdout
     assert sorted(p.name for p in Path(scenes).iterdir()) == sorted(p.name for p in (ROOT / "scenes").iterdir())
 

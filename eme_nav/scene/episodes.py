@@ -68,18 +68,21 @@ class EpisodeStart:
 
 
 def read_episodes(path: str | Path) -> list[EpisodeStart]:
-    """Every episode start of a habitat-lab episode file. A file whose ``episodes`` list is
-    empty (HM3D's and Gibson's v1 splits) keeps them per scene in ``content/{scene}.json.gz``
-    beside it, which are read instead."""
+    """Every episode start of a habitat-lab episode file. As habitat-lab's ``PointNavDatasetV1``
+    does, a ``content/`` folder beside the file (HM3D's and Gibson's v1 splits) holds the
+    episodes per scene, ``content/{scene}.json.gz``, and is read instead of the file's own list."""
     path = Path(path).expanduser()
     doc = _read_json_gz(path)
-    episodes = doc.get("episodes")
-    if not isinstance(episodes, list):
+    if not isinstance(doc.get("episodes"), list):
         raise SceneError(f"{path} has no 'episodes' list: give a habitat-lab PointNav/ObjectNav episode file ({{split}}.json.gz)")
-    if not episodes and (path.parent / "content").is_dir():
-        episodes = [e for f in sorted((path.parent / "content").glob("*.json.gz")) for e in _read_json_gz(f).get("episodes", [])]
+    content = path.parent / "content"
+    if content.is_dir():
+        episodes = [e for f in sorted(content.glob("*.json.gz")) for e in _read_json_gz(f).get("episodes", [])]
+    else:
+        episodes = doc["episodes"]
     if not episodes:
-        raise SceneError(f"{path} holds no episodes (and no content/*.json.gz beside it with any)")
+        raise SceneError(f"{path} holds no episodes{' (nor does ' + str(content) + ')' if content.is_dir() else ''}: "
+                         "give the split's episode file")
     out = []
     for k, e in enumerate(episodes):
         try:

@@ -25,6 +25,7 @@ from eme_nav.scene.datasets import hm3d_mesh
 from eme_nav.scene.hm3d import decode_basisu_glb, face_colours, objects_from_colours, read_semantic_txt, split_glb, uses_basisu
 from eme_nav.scene.mesh import Material, Scene
 from eme_nav.scene.mp3d import read_house, read_semantic_ply, transfer_face_labels
+from eme_nav.scene.replica import read_info_semantic
 
 MESH_SUFFIXES = (".glb", ".gltf", ".obj", ".ply")
 _COMPRESSION_EXTENSIONS = ("EXT_meshopt_compression", "KHR_meshopt_compression", "KHR_draco_mesh_compression")
@@ -124,7 +125,8 @@ def load_scene(path: str | Path, config: LoadConfig = LoadConfig()) -> Scene:
         unit_scale=scale,
         notes=notes,
     )
-    if not (config.semantics and (_attach_mp3d_semantics(scene, rotation, scale) or _attach_hm3d_semantics(scene, rotation, scale))):
+    if not (config.semantics and (_attach_mp3d_semantics(scene, rotation, scale) or _attach_hm3d_semantics(scene, rotation, scale)
+                                  or _attach_replica_semantics(scene, rotation, scale))):
         _node_semantics(scene, node_names)
     return scene
 
@@ -460,6 +462,23 @@ def _attach_hm3d_semantics(scene: Scene, rotation: np.ndarray, scale: float) -> 
     painted = int((scene.face_instance > 0).sum())
     scene.notes.append(f"semantics: {glb.name} + {txt.name}; {len(table.colour)} objects, {painted / max(1, len(scene.faces)):.0%} "
                        f"of faces annotated; {how}")
+    return True
+
+
+def _attach_replica_semantics(scene: Scene, rotation: np.ndarray, scale: float) -> bool:
+    """Use Replica's ``habitat/mesh_semantic.ply`` + ``habitat/info_semantic.json`` beside ``mesh.ply``."""
+    ply = scene.path.parent / "habitat" / "mesh_semantic.ply"
+    info = scene.path.parent / "habitat" / "info_semantic.json"
+    if scene.path.name != "mesh.ply" or not (ply.is_file() and info.is_file()):
+        return False
+    labels = read_info_semantic(info)
+    v, f, object_id = read_semantic_ply(ply)
+    v = (v.astype(np.float64) @ rotation.T * scale).astype(np.float32)
+    scene.face_instance, how = transfer_face_labels(scene.vertices, scene.faces, v, f, object_id)
+    scene.instance_category = labels.object_category
+    scene.instance_names = labels.object_name
+    scene.category_names = labels.category_names
+    scene.notes.append(f"semantics: habitat/{ply.name} + habitat/{info.name}; {how}")
     return True
 
 
