@@ -171,13 +171,20 @@ def test_mp3d_splits_are_the_standard_lists(tmp_path):
     assert len(list_scenes("mp3d:all", root)) == 3
 
 
-def test_gibson_and_replica_layouts(tmp_path):
+def test_gibson_flat_layout_and_its_lists(tmp_path):
+    train, val = split_ids("gibson", "train"), split_ids("gibson", "val")
+    assert (len(train), len(val)) == (72, 14) and not set(train) & set(val)
     gibson = tmp_path / "gibson"
     gibson.mkdir()
-    (gibson / "Allensville.glb").write_bytes(_export(_room_parts()))
-    (gibson / "Allensville.navmesh").write_bytes(b"\0")
-    assert [p.name for p in list_scenes("gibson", gibson)] == ["Allensville.glb"]
-    assert [p.name for p in list_scenes("gibson:all", gibson)] == ["Allensville.glb"]
+    for name in val:
+        (gibson / f"{name}.glb").write_bytes(_export(_room_parts()))
+        (gibson / f"{name}.navmesh").write_bytes(b"\0")  # recomputed, never read
+    assert [p.name for p in list_scenes("gibson:val", tmp_path)] == sorted(f"{n}.glb" for n in val)  # scene_datasets/ root
+    assert len(list_scenes("gibson", gibson)) == len(list_scenes("gibson:all", gibson)) == 14
+    with pytest.raises(SceneError, match=r"found 0 of the split's 72 scenes .*missing Adrian, Albertville"):
+        list_scenes("gibson:train", gibson)
+    scene = load_scene(gibson / "Cantwell.glb")
+    assert scene.up_axis == "z" and scene.unit_scale == 1.0  # habitat's gravity along -Z: episode starts convert as they are
     with pytest.raises(SceneError, match="found 0 scenes"):
         list_scenes("replica", gibson)
 

@@ -2,8 +2,9 @@
 
 A user points eme-nav at the folder habitat-sim reads (``data/scene_datasets/{hm3d,mp3d,...}``)
 and names a split; no conversion step. HM3D's splits are its folders; MP3D's are the standard
-61/11/18 scene lists shipped in ``splits/`` (Matterport's ``tasks/benchmark/scenes_*.txt``);
-Gibson and Replica have no split lists here, so they are read whole (``gibson:all``).
+61/11/18 scene lists shipped in ``splits/`` (Matterport's ``tasks/benchmark/scenes_*.txt``),
+Gibson's the 72/14 scenes of habitat's PointNav v1 (quality 4+); ``:all`` takes every scene
+under the root, and Replica has no splits.
 Sources and layouts: ``docs/datasets.md``.
 """
 
@@ -31,7 +32,7 @@ class Dataset:
 DATASETS = {
     "hm3d": Dataset("hm3d", ("train", "val", "minival"), "{split}/{NNNNN-id}/{id}.glb or {id}.basis.glb"),
     "mp3d": Dataset("mp3d", ("train", "val", "test", "all"), "{id}/{id}.glb"),
-    "gibson": Dataset("gibson", ("all",), "{name}.glb"),
+    "gibson": Dataset("gibson", ("train", "val", "all"), "{name}.glb"),
     "replica": Dataset("replica", ("all",), "{scene}/mesh.ply"),
 }
 
@@ -57,7 +58,7 @@ def data_root(root: str | Path | None, dataset: str) -> Path:
 
 
 def split_ids(dataset: str, split: str) -> list[str]:
-    """The scene ids of a shipped split list (MP3D), in file order."""
+    """The scene ids of a shipped split list (MP3D, Gibson), in file order."""
     return (_SPLITS_DIR / f"{dataset}_{split}.txt").read_text().split()
 
 
@@ -81,22 +82,33 @@ def dataset_scenes(spec: str, root: str | Path | None = None) -> list[Path]:
         if not scenes:
             raise SceneError(f"{spec}: found 0 scenes in {folder} (expected {dataset.layout})")
         return scenes
-    if name == "mp3d":
-        ids = split_ids("mp3d", split) if split != "all" else sorted(d.name for d in base.iterdir() if d.is_dir())
-        found = [base / i / f"{i}.glb" for i in ids if (base / i / f"{i}.glb").is_file()]
-        if len(found) < len(ids) or not found:
-            missing = [i for i in ids if not (base / i / f"{i}.glb").is_file()]
-            raise SceneError(f"{spec}: found {len(found)} of the split's {len(ids)} scenes in {base} "
-                             f"(looked for {dataset.layout}; missing {', '.join(missing[:5])}"
-                             f"{'...' if len(missing) > 5 else ''}): download the missing scenes or give the right --data-root")
-        return sorted(found)
-    if name == "gibson":
-        found = sorted(f for f in base.glob("*.glb") if not f.name.endswith(".semantic.glb"))
-    else:
-        found = sorted(d / "mesh.ply" for d in base.iterdir() if (d / "mesh.ply").is_file())
+    if name in ("mp3d", "gibson"):
+        return _listed_scenes(spec, dataset, split, base)
+    found = sorted(d / "mesh.ply" for d in base.iterdir() if (d / "mesh.ply").is_file())
     if not found:
         raise SceneError(f"{spec}: found 0 scenes in {base} (expected {dataset.layout})")
     return found
+
+
+def _listed_scenes(spec: str, dataset: Dataset, split: str, base: Path) -> list[Path]:
+    """MP3D's and Gibson's scenes: a shipped split list's ids (``all``: every scene in the root)."""
+    def mesh(i: str) -> Path:
+        return base / i / f"{i}.glb" if dataset.name == "mp3d" else base / f"{i}.glb"
+
+    if split == "all":
+        found = sorted(p for p in (base.glob("*/*.glb") if dataset.name == "mp3d" else base.glob("*.glb"))
+                       if p.name.split(".", 1)[0] == (p.parent.name if dataset.name == "mp3d" else p.stem)
+                       and not p.name.endswith(".semantic.glb"))
+        if not found:
+            raise SceneError(f"{spec}: found 0 scenes in {base} (expected {dataset.layout})")
+        return found
+    ids = split_ids(dataset.name, split)
+    missing = [i for i in ids if not mesh(i).is_file()]
+    if missing:
+        raise SceneError(f"{spec}: found {len(ids) - len(missing)} of the split's {len(ids)} scenes in {base} "
+                         f"(looked for {dataset.layout}; missing {', '.join(missing[:5])}{'...' if len(missing) > 5 else ''}): "
+                         "download the missing scenes or give the right --data-root")
+    return sorted(mesh(i) for i in ids)
 
 
 def hm3d_mesh(folder: Path) -> Path | None:
