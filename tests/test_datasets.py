@@ -114,8 +114,8 @@ def test_basisu_textures_are_decoded(hm3d_root):
     scene = load_scene(hm3d_root / "val" / "00800-cccValOne")
     assert scene.path.name == "cccValOne.basis.glb"
     assert scene.materials and scene.materials[0].texture is not None
-    texels = scene.materials[0].texture.reshape(-1, 3).astype(int)
-    assert np.abs(texels - [200, 40, 40]).max(1).min() < 20 and np.abs(texels - [40, 40, 200]).max(1).min() < 20
+    texture = scene.materials[0].texture.astype(int)
+    assert np.abs(texture[0] - [200, 40, 40]).max() < 20 and np.abs(texture[-1] - [40, 40, 200]).max() < 20  # rows in order
 
 
 def test_undecodable_textures_load_untextured_with_one_warning(hm3d_root, tmp_path):

@@ -27,7 +27,7 @@ QUANTILES = (0.5, 0.9, 0.99)
 def _zeta_of_a_rollout(agent: PolicyAgent, bonus: EME, scenes: str, envs: int, steps: int, seed: int) -> torch.Tensor:
     """ζ of every transition of one rollout of the trained policy in ``scenes``."""
     config = agent.config
-    vec = ExploreVectorEnv(envs, scenes, config.env_config())
+    vec = ExploreVectorEnv(envs, scenes, config.env_config(), data_root=config.data_root)  # the run's dataset root
     enc = config.encoder_config()
     storage = RolloutStorage(steps, envs, (enc.channels, config.resolution, config.resolution), agent.num_actions,
                              agent.policy.hidden_size, device=agent.device)

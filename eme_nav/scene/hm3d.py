@@ -57,23 +57,36 @@ def uses_basisu(doc: dict) -> bool:
     return BASISU in set(doc.get("extensionsUsed", [])) | set(doc.get("extensionsRequired", []))
 
 
-def decode_basisu_glb(data: bytes, path: Path) -> bytes:
-    """The GLB with every KTX2 texture re-encoded as PNG, so any glTF reader can open it.
+def decode_basisu_glb(data: bytes, path: Path, max_size: int | None = None) -> bytes:
+    """The GLB with every KTX2 texture decoded into a PNG trimesh can read, shrunk (area filter)
+    to at most ``max_size`` texels a side when given, as the loader would shrink it anyway:
+    full-size decoded textures cost memory (1.8 GB at peak for a 47-texture house) for nothing.
 
     When the textures cannot be decoded (``alktx2`` missing, a corrupt KTX2) the scene still
     loads, untextured, with one warning saying why."""
+    from PIL import Image
+
     doc, binary = split_glb(data, path)
     textures = [t for t in doc.get("textures", []) if BASISU in t.get("extensions", {})]
     try:
         import alktx2
 
-        pngs: dict[int, bytes] = {}
+        pngs: dict[int, bytes] = {}  # image index -> the decoded image as a PNG file
         for t in textures:
             source = t["extensions"][BASISU]["source"]
             if source not in pngs:
                 view = doc["bufferViews"][doc["images"][source]["bufferView"]]
                 start = view.get("byteOffset", 0)
-                pngs[source], _ = alktx2.decode_ktx2_to_bytes(bytes(binary[start:start + view["byteLength"]]), format="png")
+                # uncompressed TGA: 8x quicker for alktx2 to write than a PNG's deflate
+                tga, _ = alktx2.decode_ktx2_to_bytes(bytes(binary[start:start + view["byteLength"]]), format="tga")
+                image = Image.open(io.BytesIO(tga)).convert("RGB")
+                if max_size is not None and max(image.size) > max_size:
+                    factor = max(image.size) / max_size
+                    image = image.resize((max(1, round(image.width / factor)), max(1, round(image.height / factor))),
+                                         Image.Resampling.BOX)
+                buffer = io.BytesIO()
+                image.save(buffer, format="PNG", compress_level=1)
+                pngs[source] = buffer.getvalue()
     except Exception as exc:  # ImportError, a KeyError on a broken document, alktx2's own errors on bad KTX2
         warnings.warn(f"the KTX2 (Basis Universal) textures of {path} cannot be read ({type(exc).__name__}: {exc}): "
                       "loading it untextured; `pip install alktx2`, or use the scene's plain {id}.glb", stacklevel=3)

@@ -99,7 +99,7 @@ def load_scene(path: str | Path, config: LoadConfig = LoadConfig()) -> Scene:
     mesh_path = resolve_mesh_path(path)
     _check_file(mesh_path)
     notes: list[str] = []
-    loaded = _trimesh_load(mesh_path)
+    loaded = _trimesh_load(mesh_path, config.texture_max_size)
     parts = _flatten(loaded, mesh_path)
     vertices, faces, corner_uv, corner_color, face_material, materials, face_node, node_names = _merge(parts, mesh_path, notes, config.texture_max_size)
     if not np.isfinite(vertices).all():
@@ -214,12 +214,14 @@ def _warn_missing_obj_textures(path: Path) -> None:
                 warnings.warn(f"texture {mtl.parent / tex} referenced by {mtl} is missing: using the material colour", stacklevel=3)
 
 
-def _trimesh_load(path: Path):
+def _trimesh_load(path: Path, max_texture: int | None = None):
+    """trimesh's scene of ``path``; KTX2 textures (HM3D's ``.basis.glb``) are decoded first,
+    shrunk to ``max_texture`` texels a side when given."""
     source, kind = str(path), None
     if path.suffix.lower() == ".glb":
         data = path.read_bytes()
-        if uses_basisu(split_glb(data, path)[0]):  # HM3D's .basis.glb: KTX2 textures trimesh cannot read
-            source, kind = io.BytesIO(decode_basisu_glb(data, path)), "glb"
+        if uses_basisu(split_glb(data, path)[0]):
+            source, kind = io.BytesIO(decode_basisu_glb(data, path, max_texture)), "glb"
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # trimesh's own warnings repeat what we report

@@ -79,17 +79,17 @@ def transfer_face_labels(
 ) -> tuple[np.ndarray, str]:
     """Give each destination face the label of the source face it coincides with.
 
-    MP3D's semantic PLY is a separate mesh. When it has the same faces in the same order
-    (as exported by most tools) the labels carry over directly; otherwise each face takes
-    the label of the nearest source face centroid.
+    The semantic mesh (MP3D's PLY, HM3D's semantic GLB, Replica's PLY) is a separate mesh.
+    When it has the same faces in the same order (as exported by most tools) the labels carry
+    over directly; otherwise each face takes the label of the nearest source face centroid.
     """
     dst_c = dst_vertices[dst_faces].mean(1)
     src_c = src_vertices[src_faces].mean(1)
     if len(dst_c) == len(src_c) and np.abs(dst_c - src_c).max(initial=0.0) < 1e-3:
-        return src_labels.astype(np.int32), "semantic PLY faces match the mesh one to one"
+        return src_labels.astype(np.int32), "semantic mesh faces match the mesh one to one"
     from scipy.spatial import cKDTree
 
     dist, idx = cKDTree(src_c).query(dst_c)
     return src_labels[idx].astype(np.int32), (
-        f"semantic PLY faces matched by nearest centroid (median gap {np.median(dist):.3g} m)"
+        f"semantic mesh faces matched by nearest centroid (median gap {np.median(dist):.3g} m)"
     )
