@@ -345,3 +345,26 @@ def test_vector_env_starts_each_env_where_told(hm3d_root):
     assert [s.yaw_deg for s in states] == [90.0, 180.0]
     with pytest.raises(ConfigError, match="starts has 1 entries for 2 envs"):
         env.reset(seed=0, options={"starts": [{"position": (2.0, 2.0, 0.0)}]})
+
+
+def test_a_shipped_house_in_hm3d_layout_loads_with_the_same_objects(tmp_path):
+    """tools/hm3d_layout.py: KTX2 textures and a vertex-painted semantic GLB, read back as the original."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    import hm3d_layout
+
+    source = Path(__file__).resolve().parents[1] / "scenes" / "test" / "test_000"
+    assert hm3d_layout.main([str(source), str(tmp_path / "hm3d")]) == 0
+    [path] = list_scenes("hm3d:val", tmp_path / "hm3d")
+    original, copy = load_scene(source), load_scene(path)
+    assert path.name == "test_000.basis.glb" and len(copy.materials) == len(original.materials) > 0
+    assert np.array_equal(copy.faces, original.faces)
+    labelled = original.face_instance > 0
+    assert np.array_equal(copy.face_instance[labelled], original.face_instance[labelled])
+    assert (copy.face_instance[~labelled] == 0).all()
+    names = {copy.instance_names[i] for i in np.unique(copy.face_instance[labelled])}
+    assert names == {original.instance_names[i] for i in np.unique(original.face_instance[labelled])}
+    for a, b in zip(original.materials, copy.materials):  # ETC1S is lossy: close on average, not equal
+        assert a.texture.shape == b.texture.shape and np.abs(a.texture.astype(int) - b.texture).mean() < 12
