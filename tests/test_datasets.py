@@ -101,6 +101,11 @@ def test_hm3d_splits_are_its_folders(hm3d_root, monkeypatch):
     assert [p.name for p in list_scenes("hm3d:val", hm3d_root.parent)] == ["cccValOne.basis.glb"]  # scene_datasets/ works too
     monkeypatch.setenv(DATA_ENV, str(hm3d_root))
     assert len(list_scenes("hm3d:val")) == 1
+    import gymnasium as gym
+
+    import eme_nav  # noqa: F401  registers the env
+    env = gym.make("eme_nav/Explore-v0", scenes="hm3d:train", data_root=str(hm3d_root.parent))
+    assert [p.name for p in env.unwrapped.core.scene_paths] == ["aaaTrainOne.basis.glb", "bbbTrainTwo.glb"]
     with pytest.raises(SceneError, match=r"found 0 scenes|no folder .*minival"):
         list_scenes("hm3d:minival")
     with pytest.raises(SceneError, match="has the splits train, val, minival"):
@@ -323,7 +328,7 @@ def test_eval_from_habitat_starts(hm3d_root, tmp_path, capsys):
     result = json.loads((tmp_path / "out" / "eval.json").read_text())
     assert [e["episode_id"] for e in result["episodes"]] == ["0", "1"]
     assert result["unnavigable_starts"] == [{"episode_id": "2", "scene": "cccValOne", "position": [30.0, 30.0, 0.0]}]
-    assert result["episode_starts"] == 3
+    assert result["episode_starts"] == 3 and result["scenes_without_episodes"] == []
 
 
 def test_cli_refuses_a_missing_split_before_work(tmp_path, capsys):

@@ -103,8 +103,8 @@ def decode_basisu_glb(data: bytes, path: Path, max_size: int | None = None) -> b
         binary = bytes(out)
         if doc.get("buffers"):
             doc["buffers"][0]["byteLength"] = len(binary)
-    for t in textures:
-        t["source"] = t.pop("extensions").pop(BASISU)["source"]
+    for t in textures:  # the decoded image (or, untextured, nothing refers to it)
+        t["source"] = t["extensions"].pop(BASISU)["source"]
     for key in ("extensionsUsed", "extensionsRequired"):
         if key in doc:
             doc[key] = [e for e in doc[key] if e != BASISU]

@@ -147,7 +147,8 @@ def evaluate(agent, scenes, episodes: int, seed: int, env_config: EnvConfig, out
 
     ``starts`` (habitat's episode starts, :func:`eme_nav.scene.episodes.read_episodes`) replace
     the sampled ones: every start on one of ``scenes`` is an episode (``episodes`` is then
-    unused); a start off the navigable map is listed under ``unnavigable_starts``, not moved.
+    unused; scenes without any are listed under ``scenes_without_episodes``); a start off the
+    navigable map is listed under ``unnavigable_starts``, not moved.
     """
     if episodes < 1:
         raise ConfigError(f"--episodes must be >= 1, got {episodes}")
@@ -195,6 +196,7 @@ def _evaluate(agent, scenes, episodes: int, seed: int, env_config: EnvConfig, ou
         if not ours & set(by_scene):
             raise SceneError(f"none of the {len(starts)} episode starts is on one of the {len(paths)} scenes of {scenes!r} "
                              f"(the file names {', '.join(sorted(by_scene)[:3])}...): give the split the episode file is for")
+        without = [str(p) for p in paths if scene_id(p) not in by_scene]
         paths = [p for p in paths if scene_id(p) in by_scene]
     unnavigable: list[dict] = []
     out = Path(out) if out is not None else None
@@ -253,7 +255,8 @@ def _evaluate(agent, scenes, episodes: int, seed: int, env_config: EnvConfig, ou
     result = summarize(episodes_out)
     result.update(seed=seed, episodes_per_scene=episodes, episode_steps=env_config.max_steps, noisy_tv=noisy_tv)
     if starts is not None:
-        result.update(episodes_per_scene=None, episode_starts=len(starts), unnavigable_starts=unnavigable)
+        result.update(episodes_per_scene=None, episode_starts=len(starts), unnavigable_starts=unnavigable,
+                      scenes_without_episodes=without)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         write_json_atomic(result, out / "eval.json")
