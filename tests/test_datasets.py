@@ -106,7 +106,11 @@ def test_hm3d_splits_are_its_folders(hm3d_root, monkeypatch):
     import eme_nav  # noqa: F401  registers the env
     env = gym.make("eme_nav/Explore-v0", scenes="hm3d:train", data_root=str(hm3d_root.parent))
     assert [p.name for p in env.unwrapped.core.scene_paths] == ["aaaTrainOne.basis.glb", "bbbTrainTwo.glb"]
-    with pytest.raises(SceneError, match=r"found 0 scenes|no folder .*minival"):
+    with pytest.raises(SceneError, match=r"no folder .*minival"):
+        list_scenes("hm3d:minival")
+    (hm3d_root / "minival" / "00802-onlyAnnotations").mkdir(parents=True)  # semantics downloaded, not the meshes
+    (hm3d_root / "minival" / "00802-onlyAnnotations" / "onlyAnnotations.semantic.txt").write_text(SEMANTIC_TXT)
+    with pytest.raises(SceneError, match=r"found 0 scenes in .*minival, and 1 scene folders without a mesh \(00802-onlyAnnotations"):
         list_scenes("hm3d:minival")
     with pytest.raises(SceneError, match="has the splits train, val, minival"):
         list_scenes("hm3d:test")
@@ -316,9 +320,13 @@ def test_bad_episode_files(tmp_path):
         read_episodes(_write_episodes(tmp_path / "empty" / "val.json.gz", []))
 
 
-def test_eval_from_habitat_starts(hm3d_root, tmp_path, capsys):
+def test_eval_from_habitat_starts(hm3d_root, tmp_path, capsys, monkeypatch):
     from eme_nav.cli import main
+    from eme_nav.env import core
 
+    loads = []
+    load = core.World.load
+    monkeypatch.setattr(core.World, "load", staticmethod(lambda *a, **k: loads.append(a[0]) or load(*a, **k)))
     path = _write_episodes(tmp_path / "val" / "val.json.gz", EPISODES)
     assert main(["eval", "--agent", "random", "--scenes", "hm3d:val", "--data-root", str(hm3d_root),
                  "--episodes-file", str(path), "--steps", "3", "--quiet", "--out", str(tmp_path / "out")]) == 0
@@ -329,6 +337,7 @@ def test_eval_from_habitat_starts(hm3d_root, tmp_path, capsys):
     assert [e["episode_id"] for e in result["episodes"]] == ["0", "1"]
     assert result["unnavigable_starts"] == [{"episode_id": "2", "scene": "cccValOne", "position": [30.0, 30.0, 0.0]}]
     assert result["episode_starts"] == 3 and result["scenes_without_episodes"] == []
+    assert len(loads) == 1  # the env without the unnavigable start shares the world already loaded
 
 
 def test_cli_refuses_a_missing_split_before_work(tmp_path, capsys):

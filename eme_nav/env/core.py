@@ -86,6 +86,12 @@ class ExploreCore:
         """Scene ``scene``'s world (its navigable map, its mesh), loaded on first use."""
         return self._world_list[self.world_index(scene)]
 
+    def share_worlds(self, other: "ExploreCore") -> None:
+        """Use the worlds ``other`` (a core on the same scenes) has loaded, instead of loading them again."""
+        if other.scene_paths != self.scene_paths:
+            raise ConfigError("share_worlds needs a core on the same scenes")
+        self._worlds, self._world_list = dict(other._worlds), list(other._world_list)
+
     def preload(self) -> None:
         """Load every scene now, so that no episode reset stalls on loading one later."""
         for scene in range(len(self.scene_paths)):

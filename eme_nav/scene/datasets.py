@@ -78,9 +78,13 @@ def dataset_scenes(spec: str, root: str | Path | None = None) -> list[Path]:
         if not folder.is_dir():
             raise SceneError(f"{spec}: no folder {folder}: the data root must hold HM3D's train/, val/ and minival/ "
                              f"folders ({dataset.layout})")
-        scenes = [m for d in sorted(folder.iterdir()) if d.is_dir() and (m := hm3d_mesh(d)) is not None]
-        if not scenes:
-            raise SceneError(f"{spec}: found 0 scenes in {folder} (expected {dataset.layout})")
+        folders = sorted(d for d in folder.iterdir() if d.is_dir())
+        scenes = [m for d in folders if (m := hm3d_mesh(d)) is not None]
+        lacking = [d.name for d in folders if hm3d_mesh(d) is None]
+        if lacking or not scenes:  # e.g. only the semantic annotations were downloaded
+            raise SceneError(f"{spec}: found {len(scenes)} scenes in {folder}, and {len(lacking)} scene folders without a mesh "
+                             f"({', '.join(lacking[:3])}{'...' if len(lacking) > 3 else ''}; expected {dataset.layout}): "
+                             "download the split's glb files or give the right --data-root")
         return scenes
     if name in ("mp3d", "gibson"):
         return _listed_scenes(spec, dataset, split, base)

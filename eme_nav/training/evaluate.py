@@ -173,8 +173,9 @@ def _scene_env(scene: Path, episodes: int, env_config: EnvConfig, starts: list[E
     unnavigable += [{"episode_id": s.episode_id, "scene": s.scene, "position": list(s.position)} for s in starts if s not in good]
     if not good:
         return None, None
-    if len(good) < len(starts):
-        env = ExploreVectorEnv(len(good), scene, env_config, autoreset=False)
+    if len(good) < len(starts):  # one env per start that runs, on the world already loaded
+        probe, env = env, ExploreVectorEnv(len(good), scene, env_config, autoreset=False)
+        env.core.share_worlds(probe.core)
     return env, {"starts": [{"position": s.position, "yaw": s.yaw_deg, "episode_id": s.episode_id} for s in good]}
 
 
