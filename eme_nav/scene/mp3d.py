@@ -65,7 +65,13 @@ def read_semantic_ply(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             f"{path} is not a readable semantic PLY with a per-face 'object_id' ({exc}); "
             "remove it to load the scene without semantics"
         ) from exc
-    return np.asarray(mesh.vertices, np.float32), np.asarray(mesh.faces, np.int64), object_id
+    faces = np.asarray(mesh.faces, np.int64)
+    if len(faces) == 2 * len(object_id):  # a quad mesh (Replica's): trimesh puts every quad's first halves, then its second
+        object_id = np.concatenate([object_id, object_id])
+    elif len(faces) != len(object_id):
+        raise SceneError(f"{path} has {len(object_id)} faces with an object_id but {len(faces)} triangles: only triangle "
+                         "or all-quad semantic PLYs are read; remove it to load the scene without semantics")
+    return np.asarray(mesh.vertices, np.float32), faces, object_id
 
 
 def transfer_face_labels(
@@ -73,17 +79,17 @@ def transfer_face_labels(
 ) -> tuple[np.ndarray, str]:
     """Give each destination face the label of the source face it coincides with.
 
-    MP3D's semantic PLY is a separate mesh. When it has the same faces in the same order
-    (as exported by most tools) the labels carry over directly; otherwise each face takes
-    the label of the nearest source face centroid.
+    The semantic mesh (MP3D's PLY, HM3D's semantic GLB, Replica's PLY) is a separate mesh.
+    When it has the same faces in the same order (as exported by most tools) the labels carry
+    over directly; otherwise each face takes the label of the nearest source face centroid.
     """
     dst_c = dst_vertices[dst_faces].mean(1)
     src_c = src_vertices[src_faces].mean(1)
     if len(dst_c) == len(src_c) and np.abs(dst_c - src_c).max(initial=0.0) < 1e-3:
-        return src_labels.astype(np.int32), "semantic PLY faces match the mesh one to one"
+        return src_labels.astype(np.int32), "semantic mesh faces match the mesh one to one"
     from scipy.spatial import cKDTree
 
     dist, idx = cKDTree(src_c).query(dst_c)
     return src_labels[idx].astype(np.int32), (
-        f"semantic PLY faces matched by nearest centroid (median gap {np.median(dist):.3g} m)"
+        f"semantic mesh faces matched by nearest centroid (median gap {np.median(dist):.3g} m)"
     )

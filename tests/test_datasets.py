@@ -1,0 +1,384 @@
+"""Habitat's scene datasets on small files written here in their layouts (no download)."""
+
+from __future__ import annotations
+
+import gzip
+import io
+import json
+
+import numpy as np
+import pytest
+import trimesh
+from PIL import Image
+
+from eme_nav.errors import SceneError
+from eme_nav.scene.catalog import list_scenes
+from eme_nav.scene.datasets import DATA_ENV, split_ids
+from eme_nav.scene.hm3d import BASISU, join_glb, read_semantic_txt, split_glb
+from eme_nav.scene.load import load_scene
+
+from meshes import room
+
+SEMANTIC_TXT = 'HM3D Semantic Annotations\n1,FF0000,"floor",0\n2,00FF00,"wall, painted",0\n3,0000FF,"chair",1\n'
+OBJECT_COLOURS = {1: (255, 0, 0), 2: (0, 255, 0), 3: (0, 0, 255)}
+
+
+def _textured(mesh: trimesh.Trimesh, image: Image.Image) -> trimesh.Trimesh:
+    uv = (mesh.vertices[:, :2] - mesh.vertices[:, :2].min(0)) / np.ptp(mesh.vertices[:, :2], 0).clip(1e-6)
+    mesh = mesh.copy()
+    mesh.visual = trimesh.visual.TextureVisuals(uv=uv, material=trimesh.visual.material.PBRMaterial(baseColorTexture=image))
+    return mesh
+
+
+def _room_parts() -> list[trimesh.Trimesh]:
+    return room(0, 0, 8, 6) + [trimesh.creation.box(extents=(0.5, 0.5, 0.8), transform=trimesh.transformations.translation_matrix((4, 3, 0.4)))]
+
+
+def _export(parts: list[trimesh.Trimesh]) -> bytes:
+    scene = trimesh.Scene()
+    for k, part in enumerate(parts):
+        scene.add_geometry(part, node_name=f"part{k}", geom_name=f"part{k}")
+    return scene.export(file_type="glb")
+
+
+def to_basisu(glb: bytes) -> bytes:
+    """The GLB with its PNG textures turned into KTX2 (ETC1S) under ``KHR_texture_basisu``, as HM3D ships."""
+    import alktx2
+
+    doc, binary = split_glb(glb, "test.glb")
+    out = bytearray(binary)
+    for texture in doc["textures"]:
+        image = doc["images"][texture["source"]]
+        view = doc["bufferViews"][image["bufferView"]]
+        png = bytes(binary[view.get("byteOffset", 0):view.get("byteOffset", 0) + view["byteLength"]])
+        rgba = np.asarray(Image.open(io.BytesIO(png)).convert("RGBA"))
+        ktx2 = alktx2.encode_raw_rgba_to_ktx2(rgba.tobytes(), rgba.shape[1], rgba.shape[0], codec="etc1s")
+        out += b"\0" * (-len(out) % 4)
+        doc["bufferViews"].append({"buffer": 0, "byteOffset": len(out), "byteLength": len(ktx2)})
+        out += ktx2
+        doc["images"].append({"bufferView": len(doc["bufferViews"]) - 1, "mimeType": "image/ktx2"})
+        texture["extensions"] = {BASISU: {"source": len(doc["images"]) - 1}}
+        del texture["source"]
+    doc["buffers"][0]["byteLength"] = len(out)
+    doc["extensionsUsed"] = doc.get("extensionsUsed", []) + [BASISU]
+    doc["extensionsRequired"] = [BASISU]
+    return join_glb(doc, bytes(out))
+
+
+def write_hm3d_scene(folder, scene_id: str, basis: bool = True, semantics: bool = True):
+    """``{NNNNN-id}/{id}.basis.glb`` (KTX2 textures), ``{id}.semantic.glb`` (one colour per
+    object: floor slab 1, walls 2, chair 3) and ``{id}.semantic.txt``."""
+    folder.mkdir(parents=True)
+    texture = Image.fromarray(np.repeat(np.array([[[200, 40, 40]], [[40, 40, 200]]], np.uint8), 16, axis=0).repeat(32, axis=1))
+    parts = [_textured(p, texture) for p in _room_parts()]
+    glb = _export(parts)
+    (folder / (f"{scene_id}.basis.glb" if basis else f"{scene_id}.glb")).write_bytes(to_basisu(glb) if basis else glb)
+    if semantics:
+        painted = []
+        for k, p in enumerate(_room_parts()):
+            obj = 1 if k == 0 else 3 if k == 5 else 2
+            p = p.copy()
+            p.visual = trimesh.visual.ColorVisuals(p, vertex_colors=np.tile([*OBJECT_COLOURS[obj], 255], (len(p.vertices), 1)))
+            painted.append(p)
+        (folder / f"{scene_id}.semantic.glb").write_bytes(_export(painted))
+        (folder / f"{scene_id}.semantic.txt").write_text(SEMANTIC_TXT)
+    (folder / f"{scene_id}.basis.navmesh").write_bytes(b"\0navmesh, not read")
+    return folder
+
+
+@pytest.fixture(scope="module")
+def hm3d_root(tmp_path_factory):
+    root = tmp_path_factory.mktemp("scene_datasets") / "hm3d"
+    write_hm3d_scene(root / "train" / "00000-aaaTrainOne", "aaaTrainOne")
+    write_hm3d_scene(root / "train" / "00001-bbbTrainTwo", "bbbTrainTwo", basis=False)
+    write_hm3d_scene(root / "val" / "00800-cccValOne", "cccValOne")
+    (root / "hm3d_annotated_basis.scene_dataset_config.json").write_text("{}")
+    return root
+
+
+def test_hm3d_splits_are_its_folders(hm3d_root, monkeypatch):
+    assert [p.name for p in list_scenes("hm3d:train", hm3d_root)] == ["aaaTrainOne.basis.glb", "bbbTrainTwo.glb"]
+    assert [p.name for p in list_scenes("hm3d:val", hm3d_root.parent)] == ["cccValOne.basis.glb"]  # scene_datasets/ works too
+    monkeypatch.setenv(DATA_ENV, str(hm3d_root))
+    assert len(list_scenes("hm3d:val")) == 1
+    import gymnasium as gym
+
+    import eme_nav  # noqa: F401  registers the env
+    env = gym.make("eme_nav/Explore-v0", scenes="hm3d:train", data_root=str(hm3d_root.parent))
+    assert [p.name for p in env.unwrapped.core.scene_paths] == ["aaaTrainOne.basis.glb", "bbbTrainTwo.glb"]
+    with pytest.raises(SceneError, match=r"no folder .*minival"):
+        list_scenes("hm3d:minival")
+    (hm3d_root / "minival" / "00802-onlyAnnotations").mkdir(parents=True)  # semantics downloaded, not the meshes
+    (hm3d_root / "minival" / "00802-onlyAnnotations" / "onlyAnnotations.semantic.txt").write_text(SEMANTIC_TXT)
+    with pytest.raises(SceneError, match=r"found 0 scenes in .*minival, and 1 scene folders without a mesh \(00802-onlyAnnotations"):
+        list_scenes("hm3d:minival")
+    with pytest.raises(SceneError, match="has the splits train, val, minival"):
+        list_scenes("hm3d:test")
+    monkeypatch.delenv(DATA_ENV)
+    with pytest.raises(SceneError, match="--data-root DIR"):
+        list_scenes("hm3d:val")
+
+
+def test_basisu_textures_are_decoded(hm3d_root):
+    scene = load_scene(hm3d_root / "val" / "00800-cccValOne")
+    assert scene.path.name == "cccValOne.basis.glb"
+    assert scene.materials and scene.materials[0].texture is not None
+    texture = scene.materials[0].texture.astype(int)
+    assert np.abs(texture[0] - [200, 40, 40]).max() < 20 and np.abs(texture[-1] - [40, 40, 200]).max() < 20  # rows in order
+
+
+def test_undecodable_textures_load_untextured_with_one_warning(hm3d_root, tmp_path):
+    doc, binary = split_glb((hm3d_root / "val" / "00800-cccValOne" / "cccValOne.basis.glb").read_bytes(), "x")
+    ktx2 = doc["images"][doc["textures"][0]["extensions"][BASISU]["source"]]
+    view = doc["bufferViews"][ktx2["bufferView"]]
+    broken = bytearray(binary)
+    broken[view["byteOffset"]:view["byteOffset"] + view["byteLength"]] = b"\0" * view["byteLength"]
+    path = tmp_path / "broken.basis.glb"
+    path.write_bytes(join_glb(doc, bytes(broken)))
+    with pytest.warns(UserWarning, match="cannot be read.*untextured") as caught:
+        scene = load_scene(path)
+    assert len([w for w in caught if "KTX2" in str(w.message)]) == 1
+    assert not scene.materials and len(scene.faces) > 0
+
+
+def test_hm3d_semantics_map_colours_to_objects(hm3d_root):
+    scene = load_scene(hm3d_root / "train" / "00001-bbbTrainTwo")
+    assert set(np.unique(scene.face_instance)) == {1, 2, 3}
+    names = {scene.category_names[c] for c in scene.instance_category.values()}
+    assert names == {"floor", "wall, painted", "chair"}
+    top = scene.face_normals[:, 2] > 0.9
+    z = scene.vertices[scene.faces][:, :, 2]
+    chair_top = top & (z.min(1) > 0.7) & (z.max(1) < 1.0)
+    assert (scene.face_instance[chair_top] == 3).all()
+    assert scene.category_names[scene.instance_category[3]] == "chair"
+
+
+def test_semantic_txt_quoted_commas_and_bad_rows(tmp_path):
+    path = tmp_path / "x.semantic.txt"
+    path.write_text(SEMANTIC_TXT)
+    table = read_semantic_txt(path)
+    assert table.category == {1: "floor", 2: "wall, painted", 3: "chair"}
+    assert table.colour[2] == 0x00FF00 and table.region[3] == 1
+    path.write_text("object_id,color\n1,FF0000,floor,0\n")
+    with pytest.raises(SceneError, match="first line must be 'HM3D Semantic Annotations'"):
+        read_semantic_txt(path)
+    path.write_text('HM3D Semantic Annotations\n1,NOTHEX,"floor",0\n')
+    with pytest.raises(SceneError, match="line 2"):
+        read_semantic_txt(path)
+
+
+def test_mp3d_splits_are_the_standard_lists(tmp_path):
+    train, val, test = (split_ids("mp3d", s) for s in ("train", "val", "test"))
+    assert (len(train), len(val), len(test)) == (61, 11, 18)
+    assert not set(train) & set(val) and not set(train) & set(test) and not set(val) & set(test)
+    root = tmp_path / "mp3d"
+    for scene_id in val[:3]:
+        (root / scene_id).mkdir(parents=True)
+        (root / scene_id / f"{scene_id}.glb").write_bytes(_export(_room_parts()))
+    with pytest.raises(SceneError, match=rf"found 3 of the split's 11 scenes in {root}"):
+        list_scenes("mp3d:val", root)
+    assert len(list_scenes("mp3d:all", root)) == 3
+
+
+def test_gibson_flat_layout_and_its_lists(tmp_path):
+    train, val = split_ids("gibson", "train"), split_ids("gibson", "val")
+    assert (len(train), len(val)) == (72, 14) and not set(train) & set(val)
+    gibson = tmp_path / "gibson"
+    gibson.mkdir()
+    for name in val:
+        (gibson / f"{name}.glb").write_bytes(_export(_room_parts()))
+        (gibson / f"{name}.navmesh").write_bytes(b"\0")  # recomputed, never read
+    assert [p.name for p in list_scenes("gibson:val", tmp_path)] == sorted(f"{n}.glb" for n in val)  # scene_datasets/ root
+    assert len(list_scenes("gibson", gibson)) == len(list_scenes("gibson:all", gibson)) == 14
+    with pytest.raises(SceneError, match=r"found 0 of the split's 72 scenes .*missing Adrian, Albertville"):
+        list_scenes("gibson:train", gibson)
+    scene = load_scene(gibson / "Cantwell.glb")
+    assert scene.up_axis == "z" and scene.unit_scale == 1.0  # habitat's gravity along -Z: episode starts convert as they are
+    with pytest.raises(SceneError, match="found 0 scenes"):
+        list_scenes("replica", gibson)
+
+
+_QUADS = np.array([[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]])  # outward
+
+
+def _quad_box(lo, hi):
+    corners = np.array([[(hi if i & 1 else lo)[0], (hi if i & 2 else lo)[1], (hi if i & 4 else lo)[2]] for i in range(8)], float)
+    return corners, _QUADS
+
+
+def write_quad_ply(path, boxes, object_ids=None):
+    """A binary PLY of quads (4-index faces) with vertex colours and, optionally, a per-face ``object_id``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    verts, quads, ids = [], [], []
+    for k, (lo, hi) in enumerate(boxes):
+        v, q = _quad_box(np.asarray(lo, float), np.asarray(hi, float))
+        quads.append(q + 8 * k)
+        verts.append(v)
+        ids += [object_ids[k] if object_ids else 0] * 6
+    verts, quads = np.concatenate(verts), np.concatenate(quads)
+    header = ["ply", "format binary_little_endian 1.0", f"element vertex {len(verts)}", "property float x", "property float y",
+              "property float z", "property uchar red", "property uchar green", "property uchar blue",
+              f"element face {len(quads)}", "property list uchar int vertex_indices"]
+    header += ["property int object_id"] if object_ids else []
+    vertex = np.zeros(len(verts), [("p", "<f4", 3), ("c", "u1", 3)])
+    vertex["p"], vertex["c"] = verts, (150, 120, 90)
+    face = np.zeros(len(quads), [("n", "u1"), ("i", "<i4", 4)] + ([("o", "<i4")] if object_ids else []))
+    face["n"], face["i"] = 4, quads
+    if object_ids:
+        face["o"] = ids
+    path.write_bytes(("\n".join(header + ["end_header"]) + "\n").encode() + vertex.tobytes() + face.tobytes())
+    return path
+
+
+def test_replica_quad_mesh_and_semantics(tmp_path):
+    boxes = [((-0.1, -0.1, -0.2), (8.1, 6.1, 0.0)), ((-0.1, -0.1, 0.0), (0.0, 6.1, 2.5)), ((8.0, -0.1, 0.0), (8.1, 6.1, 2.5)),
+             ((0.0, -0.1, 0.0), (8.0, 0.0, 2.5)), ((0.0, 6.0, 0.0), (8.0, 6.1, 2.5)), ((3.0, 2.0, 0.0), (4.0, 3.0, 0.7))]
+    scene_dir = tmp_path / "replica" / "room_0"
+    write_quad_ply(scene_dir / "mesh.ply", boxes)
+    write_quad_ply(scene_dir / "habitat" / "mesh_semantic.ply", boxes, [1, 2, 2, 2, 2, 3])
+    (scene_dir / "habitat" / "info_semantic.json").write_text(json.dumps({
+        "classes": [{"id": 40, "name": "floor"}, {"id": 93, "name": "wall"}, {"id": 80, "name": "table"}],
+        "objects": [{"id": 1, "class_id": 40, "class_name": "floor"}, {"id": 2, "class_id": 93, "class_name": "wall"},
+                    {"id": 3, "class_id": 80, "class_name": "table"}], "gravity_dir": [0, 0, -1]}))
+    (scene_dir / "textures").mkdir()  # the HDR ptex textures are not read
+    [path] = list_scenes("replica", tmp_path / "replica")
+    scene = load_scene(path)
+    assert scene.num_triangles == 2 * 6 * len(boxes)
+    assert set(np.unique(scene.face_instance)) == {1, 2, 3}
+    table_top = (scene.face_normals[:, 2] > 0.9) & np.isclose(scene.vertices[scene.faces][:, :, 2].min(1), 0.7)
+    assert table_top.sum() == 2 and (scene.face_instance[table_top] == 3).all()
+    assert scene.category_names[scene.instance_category[3]] == "table"
+    (scene_dir / "habitat" / "info_semantic.json").write_text('{"classes": []}')
+    with pytest.raises(SceneError, match="not Replica's info_semantic.json"):
+        load_scene(path)
+
+
+# ----------------------------------------------------------------------------- habitat episode starts
+
+
+def test_habitat_frame_both_ways():
+    from eme_nav.scene.episodes import habitat_rotation_to_yaw, habitat_to_mesh, mesh_to_habitat, yaw_to_habitat_rotation
+
+    mesh = np.array([[1.0, 2.0, 3.0], [-4.0, 0.5, 0.1]])
+    assert np.allclose(mesh_to_habitat(mesh), [[1.0, 3.0, -2.0], [-4.0, 0.1, -0.5]])
+    assert np.allclose(habitat_to_mesh(mesh_to_habitat(mesh)), mesh)
+    assert habitat_rotation_to_yaw([0, 0, 0, 1]) == pytest.approx(90.0)  # habitat's -Z is the mesh's +Y
+    s = np.sqrt(0.5)
+    assert habitat_rotation_to_yaw([0, s, 0, s]) == pytest.approx(180.0)  # +90 deg about +Y: facing habitat -X
+    for yaw in (0.0, 37.5, 90.0, 181.0, 359.0):
+        assert habitat_rotation_to_yaw(yaw_to_habitat_rotation(yaw)) == pytest.approx(yaw % 360, abs=1e-9)
+        # the heading's vector agrees with the position conversion
+        forward_mesh = np.array([np.cos(np.radians(yaw)), np.sin(np.radians(yaw)), 0.0])
+        x, y, z, w = yaw_to_habitat_rotation(yaw)
+        theta = 2 * np.arctan2(y, w)
+        assert np.allclose(mesh_to_habitat(forward_mesh), [-np.sin(theta), 0.0, -np.cos(theta)], atol=1e-9)
+
+
+def _write_episodes(path, episodes, top_level=True):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with gzip.open(path, "wt") as f:
+        json.dump({"episodes": episodes if top_level else []}, f)
+    if not top_level:
+        (path.parent / "content").mkdir()
+        with gzip.open(path.parent / "content" / "cccValOne.json.gz", "wt") as f:
+            json.dump({"episodes": episodes}, f)
+    return path
+
+
+EPISODES = [
+    {"episode_id": "0", "scene_id": "hm3d/val/00800-cccValOne/cccValOne.basis.glb", "start_position": [2.0, 0.0, -2.0],
+     "start_rotation": [0.0, 0.0, 0.0, 1.0], "info": {"geodesic_distance": 3.0}, "goals": [{"position": [5, 0, -4]}]},
+    {"episode_id": "1", "scene_id": "hm3d/val/00800-cccValOne/cccValOne.basis.glb", "start_position": [6.0, 0.0, -4.5],
+     "start_rotation": [0.0, 0.7071068, 0.0, 0.7071068]},
+    {"episode_id": "2", "scene_id": "hm3d/val/00800-cccValOne/cccValOne.basis.glb", "start_position": [30.0, 0.0, -30.0],
+     "start_rotation": [0.0, 0.0, 0.0, 1.0]},
+]
+
+
+def test_read_episodes_top_level_and_content(tmp_path):
+    from eme_nav.scene.episodes import read_episodes
+
+    for top in (True, False):
+        starts = read_episodes(_write_episodes(tmp_path / str(top) / "val" / "val.json.gz", EPISODES, top))
+        assert [s.episode_id for s in starts] == ["0", "1", "2"]
+        assert starts[0].scene == "cccValOne" and starts[0].position == (2.0, 2.0, 0.0) and starts[0].yaw_deg == pytest.approx(90)
+        assert starts[1].position == (6.0, 4.5, 0.0) and starts[1].yaw_deg == pytest.approx(180)
+
+
+def test_bad_episode_files(tmp_path):
+    from eme_nav.scene.episodes import read_episodes
+
+    (tmp_path / "plain.json.gz").write_text("not gzip")
+    with pytest.raises(SceneError, match="not a gzipped JSON episode file"):
+        read_episodes(tmp_path / "plain.json.gz")
+    with pytest.raises(SceneError, match="episode file not found"):
+        read_episodes(tmp_path / "missing.json.gz")
+    bad = [{"episode_id": "7", "scene_id": "x.glb", "start_position": [1, 2], "start_rotation": [0, 0, 0, 1]}]
+    with pytest.raises(SceneError, match="episode 0 .*start_position"):
+        read_episodes(_write_episodes(tmp_path / "bad" / "val.json.gz", bad))
+    with pytest.raises(SceneError, match="holds no episodes"):
+        read_episodes(_write_episodes(tmp_path / "empty" / "val.json.gz", []))
+
+
+def test_eval_from_habitat_starts(hm3d_root, tmp_path, capsys, monkeypatch):
+    from eme_nav.cli import main
+    from eme_nav.env import core
+
+    loads = []
+    load = core.World.load
+    monkeypatch.setattr(core.World, "load", staticmethod(lambda *a, **k: loads.append(a[0]) or load(*a, **k)))
+    path = _write_episodes(tmp_path / "val" / "val.json.gz", EPISODES)
+    assert main(["eval", "--agent", "random", "--scenes", "hm3d:val", "--data-root", str(hm3d_root),
+                 "--episodes-file", str(path), "--steps", "3", "--quiet", "--out", str(tmp_path / "out")]) == 0
+    printed = capsys.readouterr().out
+    assert "2 episodes of 3 steps" in printed
+    assert "not run: episode 2 of cccValOne starts off our navigable map" in printed
+    result = json.loads((tmp_path / "out" / "eval.json").read_text())
+    assert [e["episode_id"] for e in result["episodes"]] == ["0", "1"]
+    assert result["unnavigable_starts"] == [{"episode_id": "2", "scene": "cccValOne", "position": [30.0, 30.0, 0.0]}]
+    assert result["episode_starts"] == 3 and result["scenes_without_episodes"] == []
+    assert len(loads) == 1  # the env without the unnavigable start shares the world already loaded
+
+
+def test_cli_refuses_a_missing_split_before_work(tmp_path, capsys):
+    from eme_nav.cli import main
+
+    assert main(["train", "--scenes", "mp3d:val", "--data-root", str(tmp_path), "--out", str(tmp_path / "run")]) != 0
+    err = capsys.readouterr().err
+    assert "found 0 of the split's 11 scenes" in err and not (tmp_path / "run").exists()
+
+
+def test_vector_env_starts_each_env_where_told(hm3d_root):
+    from eme_nav.env.vector import ExploreVectorEnv
+    from eme_nav.errors import ConfigError
+
+    env = ExploreVectorEnv(2, "hm3d:val", autoreset=False, data_root=str(hm3d_root))
+    env.reset(seed=0, options={"starts": [{"position": (2.0, 2.0, 0.0), "yaw": 90.0}, {"position": (6.0, 4.5, 0.0), "yaw": 180.0}]})
+    states = [a.state for a in env.core.sim.agents]
+    assert [tuple(np.round(s.position[:2], 3)) for s in states] == [(2.0, 2.0), (6.0, 4.5)]
+    assert [s.yaw_deg for s in states] == [90.0, 180.0]
+    with pytest.raises(ConfigError, match="starts has 1 entries for 2 envs"):
+        env.reset(seed=0, options={"starts": [{"position": (2.0, 2.0, 0.0)}]})
+
+
+def test_a_shipped_house_in_hm3d_layout_loads_with_the_same_objects(tmp_path):
+    """tools/hm3d_layout.py: KTX2 textures and a vertex-painted semantic GLB, read back as the original."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    import hm3d_layout
+
+    source = Path(__file__).resolve().parents[1] / "scenes" / "test" / "test_000"
+    assert hm3d_layout.main([str(source), str(tmp_path / "hm3d")]) == 0
+    [path] = list_scenes("hm3d:val", tmp_path / "hm3d")
+    original, copy = load_scene(source), load_scene(path)
+    assert path.name == "test_000.basis.glb" and len(copy.materials) == len(original.materials) > 0
+    assert np.array_equal(copy.faces, original.faces)
+    labelled = original.face_instance > 0
+    assert np.array_equal(copy.face_instance[labelled], original.face_instance[labelled])
+    assert (copy.face_instance[~labelled] == 0).all()
+    names = {copy.instance_names[i] for i in np.unique(copy.face_instance[labelled])}
+    assert names == {original.instance_names[i] for i in np.unique(original.face_instance[labelled])}
+    for a, b in zip(original.materials, copy.materials):  # ETC1S is lossy: close on average, not equal
+        assert a.texture.shape == b.texture.shape and np.abs(a.texture.astype(int) - b.texture).mean() < 12
