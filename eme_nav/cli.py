@@ -350,7 +350,8 @@ def cmd_bench_distributed(args) -> int:
 
     config = DistributedBenchConfig(ranks=tuple(args.ranks), envs=args.envs, threads=args.threads,
                                     bonuses=tuple(args.bonuses), updates=args.updates, rounds=args.rounds,
-                                    scenes=args.scenes, resolution=args.resolution, seed=args.seed)
+                                    scenes=args.scenes, resolution=args.resolution, seed=args.seed,
+                                    data_root=args.data_root)
     result = bench_distributed(config, progress=not args.quiet)
     print(json.dumps(result, indent=2) if args.json else result["table"])
     return 0
@@ -695,6 +696,7 @@ def build_parser() -> argparse.ArgumentParser:
     bd.add_argument("--updates", type=int, default=3, help="timed updates per run (one warm-up update more)")
     bd.add_argument("--rounds", type=int, default=2, help="interleaved repetitions of every variant")
     bd.add_argument("--scenes", default="train")
+    bd.add_argument("--data-root")
     bd.add_argument("--resolution", type=int, default=64)
     bd.add_argument("--seed", type=int, default=0)
     bd.add_argument("--json", action="store_true")

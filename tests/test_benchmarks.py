@@ -47,3 +47,24 @@ def test_bench_learner_measures_each_choice_against_its_alternatives():
     for g in groups.values():
         assert all(v["ms"] > 0 for v in g["variants"].values())
     assert "fused" in r["table"] and "torch.vmap over 6 models" in r["table"] and "SimpleCNN + GRU 512" in r["table"]
+
+
+def test_bench_distributed_runs_one_process_and_two_ranks_side_by_side():
+    from eme_nav.jobs.bench_distributed import DistributedBenchConfig, bench_distributed
+
+    config = DistributedBenchConfig(ranks=(1, 2), envs=2, threads=2, bonuses=("none",), updates=1, rounds=1,
+                                    scenes="scenes/train/train_000", resolution=36, rollout_steps=16)
+    result = bench_distributed(config, progress=False)
+    rows = {r["ranks"]: r for r in result["rows"]}
+    assert rows[1]["vs_one_process"] == 1.0 and rows[1]["allreduce_s"] == 0.0  # one process reduces nothing
+    assert rows[2]["envs_per_rank"] == 1 and rows[2]["threads_per_rank"] == 1
+    assert rows[2]["allreduce_s"] > 0 and 0 < rows[2]["allreduce_share_of_update"] < 1
+    assert all(r["steps_per_s"] > 0 for r in rows.values()) and "2 x 1 (1)" in result["table"]
+
+
+def test_bench_distributed_refuses_shares_that_do_not_divide():
+    from eme_nav.errors import ConfigError
+    from eme_nav.jobs.bench_distributed import DistributedBenchConfig
+
+    with pytest.raises(ConfigError, match="--envs 3 and --threads 2 must divide evenly"):
+        DistributedBenchConfig(ranks=(1, 2), envs=3)

@@ -37,6 +37,7 @@ class DistributedBenchConfig:
         updates: timed updates per run (one warm-up update more is run and dropped).
         rounds: interleaved repetitions of every variant.
         scenes, resolution, rollout_steps, seed: the training runs' settings.
+        data_root: the habitat dataset folder when ``scenes`` names a dataset split (``hm3d:train``).
     """
 
     ranks: tuple[int, ...] = (1, 2)
@@ -49,6 +50,7 @@ class DistributedBenchConfig:
     resolution: int = 64
     rollout_steps: int = 128
     seed: int = 0
+    data_root: str | None = None
 
     def __post_init__(self) -> None:
         for r in self.ranks:
@@ -64,7 +66,8 @@ def _command(config: DistributedBenchConfig, bonus: str, ranks: int, out: Path) 
     train = ["-m", "eme_nav", "train", "--bonus", bonus, "--scenes", config.scenes, "--steps", str(steps),
              "--envs", str(config.envs // ranks), "--resolution", str(config.resolution),
              "--rollout-steps", str(config.rollout_steps), "--seed", str(config.seed), "--checkpoint-every", "1000",
-             "--torch-threads", str(config.threads // ranks), "--quiet", "--out", str(out)]
+             "--torch-threads", str(config.threads // ranks), "--quiet", "--out", str(out),
+             *(["--data-root", config.data_root] if config.data_root else [])]
     if ranks == 1:
         return [sys.executable, *train]
     return [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", str(ranks), *train]
