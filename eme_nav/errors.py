@@ -30,6 +30,9 @@ class ConfigError(EmeNavError, ValueError):
         self.detail = message
         super().__init__(f"{field} {message}" if field else message)
 
+    def __reduce__(self):  # keep ``field`` across processes (rank 0's verdict reaches the other ranks pickled)
+        return type(self), (self.detail, self.field)
+
 
 class ActionError(EmeNavError, ValueError):
     """An action is not one the agent knows."""

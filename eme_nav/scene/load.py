@@ -429,15 +429,19 @@ def _attach_mp3d_semantics(scene: Scene, rotation: np.ndarray, scale: float) -> 
     house = scene.path.with_name(f"{stem}.house")
     if not (ply.is_file() and house.is_file()):
         return False
-    labels = read_house(house)
+    _attach_semantic_ply(scene, ply, read_house(house), rotation, scale, f"{ply.name} + {house.name}")
+    return True
+
+
+def _attach_semantic_ply(scene: Scene, ply: Path, labels, rotation: np.ndarray, scale: float, source: str) -> None:
+    """Give each face the object of a semantic PLY (MP3D's, Replica's) and ``labels``' names."""
     v, f, object_id = read_semantic_ply(ply)
     v = (v.astype(np.float64) @ rotation.T * scale).astype(np.float32)
     scene.face_instance, how = transfer_face_labels(scene.vertices, scene.faces, v, f, object_id)
     scene.instance_category = labels.object_category
     scene.instance_names = labels.object_name
     scene.category_names = labels.category_names
-    scene.notes.append(f"semantics: {ply.name} + {house.name}; {how}")
-    return True
+    scene.notes.append(f"semantics: {source}; {how}")
 
 
 def _attach_hm3d_semantics(scene: Scene, rotation: np.ndarray, scale: float) -> bool:
@@ -473,14 +477,7 @@ def _attach_replica_semantics(scene: Scene, rotation: np.ndarray, scale: float) 
     info = scene.path.parent / "habitat" / "info_semantic.json"
     if scene.path.name != "mesh.ply" or not (ply.is_file() and info.is_file()):
         return False
-    labels = read_info_semantic(info)
-    v, f, object_id = read_semantic_ply(ply)
-    v = (v.astype(np.float64) @ rotation.T * scale).astype(np.float32)
-    scene.face_instance, how = transfer_face_labels(scene.vertices, scene.faces, v, f, object_id)
-    scene.instance_category = labels.object_category
-    scene.instance_names = labels.object_name
-    scene.category_names = labels.category_names
-    scene.notes.append(f"semantics: habitat/{ply.name} + habitat/{info.name}; {how}")
+    _attach_semantic_ply(scene, ply, read_info_semantic(info), rotation, scale, f"habitat/{ply.name} + habitat/{info.name}")
     return True
 
 

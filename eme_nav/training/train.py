@@ -462,16 +462,15 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
 def _train(config: TrainConfig, out: Path, resume: bool, progress: bool, hardware: Hardware, overwrite: bool,
            device: torch.device, group: Group) -> Path:
     ckpt_path = out / CHECKPOINT
-    prepared: tuple[str | None, dict | None] = (None, None)
+    prepared: tuple[EmeNavError | None, dict | None] = (None, None)
     if group.is_main:  # rank 0 alone reads and writes the run folder; the other ranks get its verdict and checkpoint
         try:
             prepared = (None, _prepare_run(config, out, resume, overwrite, hardware))
         except EmeNavError as exc:
-            prepared = (f"{type(exc).__name__}:{exc}", None)
+            prepared = (exc, None)
     error, state = group.broadcast(prepared)
     if error is not None:
-        kind, message = error.split(":", 1)
-        raise (DistributedError if kind == "DistributedError" else ConfigError)(message)
+        raise error
     local = state["other_ranks"][group.rank - 1] if state is not None and group.rank > 0 else state
 
     ppo = config.ppo
