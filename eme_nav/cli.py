@@ -203,7 +203,7 @@ def cmd_train(args) -> int:
                          resolution=args.resolution, semantic=args.semantic, recurrent=args.recurrent, reward=args.reward,
                          checkpoint_every=args.checkpoint_every, max_scale=args.max_scale, bonus_coef=args.bonus_coef,
                          bonus_options=dict(args.bonus_option), episode_steps=args.episode_steps, noisy_tv=args.noisy_tv,
-                         ppo=PPOConfig(num_steps=args.rollout_steps, lr=args.lr, entropy_coef=args.entropy_coef,
+                         sync_frac=args.sync_frac, ppo=PPOConfig(num_steps=args.rollout_steps, lr=args.lr, entropy_coef=args.entropy_coef,
                                        epochs=args.epochs, num_minibatches=args.minibatches, clip=args.clip))
     ckpt = train(config, args.out, resume=args.resume, progress=not args.quiet, hardware=_hardware(args),
                  overwrite=args.overwrite)
@@ -351,7 +351,7 @@ def cmd_bench_distributed(args) -> int:
     config = DistributedBenchConfig(ranks=tuple(args.ranks), envs=args.envs, threads=args.threads,
                                     bonuses=tuple(args.bonuses), updates=args.updates, rounds=args.rounds,
                                     scenes=args.scenes, resolution=args.resolution, seed=args.seed,
-                                    data_root=args.data_root)
+                                    data_root=args.data_root, sync_fracs=tuple(args.sync_fracs))
     result = bench_distributed(config, progress=not args.quiet)
     print(json.dumps(result, indent=2) if args.json else result["table"])
     return 0
@@ -498,7 +498,7 @@ _HELP = {
     ("bench render", "scene"): "a mesh file or an MP3D-style scene folder",
     ("bench render", "--sizes"): "square image sizes to measure, in pixels",
     ("bench train", "--scenes"): "the scenes the environments run in (a split, a folder, a scene or a dataset split)",
-    ("bench distributed", "--scenes"): "the training scenes (a split, a folder or a scene), dealt across the ranks",
+    ("bench distributed", "--scenes"): "the training scenes (a split, a folder, a scene or a dataset split), dealt across the ranks",
     ("bench train", "--rounds"): "rounds of every variant taking turns (the median round is reported)",
     ("bench train", "--bonuses"): "bonuses to measure beside plain PPO (none)",
     ("bench explore", "--seeds"): "seeds 0..N-1 of every method",
@@ -591,6 +591,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--episode-steps", type=int, default=500, help="episode length")
     tr.add_argument("--noisy-tv", action="store_true", help="train with the Noisy-TV screen in every scene (the curiosity trap)")
     tr.add_argument("--rollout-steps", type=int, default=128, help="PPO rollout length per env")
+    tr.add_argument("--sync-frac", type=float, default=0.0,
+                    help="under torchrun, DD-PPO's preemption: once this share of the ranks has finished its rollout the "
+                         "others cut theirs short (after a quarter of it); 0 turns it off, habitat uses 0.6")
     defaults = PPOConfig()
     tr.add_argument("--lr", type=float, default=defaults.lr, help="Adam learning rate (paper: 7e-5)")
     tr.add_argument("--entropy-coef", type=float, default=defaults.entropy_coef, help="entropy bonus (paper: 5e-5)")
@@ -695,6 +698,8 @@ def build_parser() -> argparse.ArgumentParser:
     bd.add_argument("--bonuses", nargs="+", default=["none", "eme"], help="bonuses measured (none: plain PPO)")
     bd.add_argument("--updates", type=int, default=3, help="timed updates per run (one warm-up update more)")
     bd.add_argument("--rounds", type=int, default=2, help="interleaved repetitions of every variant")
+    bd.add_argument("--sync-fracs", nargs="+", type=float, default=[0.0], metavar="F",
+                    help="DD-PPO preemption thresholds measured on every rank count above 1 (0: off)")
     bd.add_argument("--scenes", default="train")
     bd.add_argument("--data-root")
     bd.add_argument("--resolution", type=int, default=64)
@@ -773,7 +778,7 @@ def check_scenes(args) -> None:
 
     for key in ("scenes", "train_scenes", "test_scenes"):
         spec = getattr(args, key, None)
-        if isinstance(spec, str) and is_dataset_spec(spec):
+        if isinstance(spec, str) and is_dataset_spec(spec, getattr(args, "data_root", None)):
             list_scenes(spec, getattr(args, "data_root", None))
 
 
@@ -793,7 +798,8 @@ def check_outputs(args) -> None:
 
 # the flag that sets a config field, where its name differs (per command where commands differ)
 _FLAG_OF_FIELD = {"resolution": "--resolution", "max_steps": "--steps", "total_steps": "--steps", "unit_scale": "--scale", "up_axis": "--up",
-                  "width": "--resolution", "height": "--resolution", "hfov": "--hfov", "sensor_height": "--sensor-height"}
+                  "width": "--resolution", "height": "--resolution", "hfov": "--hfov", "sensor_height": "--sensor-height",
+                  "sync_frac": "--sync-frac"}
 _FLAG_OF_FIELD_IN = {"render": {"width": "--width", "height": "--height"},
                      "train": {"max_steps": "--episode-steps"}, "bench explore": {"max_steps": "--episode-steps"}}
 

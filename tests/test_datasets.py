@@ -5,6 +5,7 @@ from __future__ import annotations
 import gzip
 import io
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -65,22 +66,42 @@ def to_basisu(glb: bytes) -> bytes:
     return join_glb(doc, bytes(out))
 
 
-def write_hm3d_scene(folder, scene_id: str, basis: bool = True, semantics: bool = True):
-    """``{NNNNN-id}/{id}.basis.glb`` (KTX2 textures), ``{id}.semantic.glb`` (one colour per
-    object: floor slab 1, walls 2, chair 3) and ``{id}.semantic.txt``."""
+def _semantic_glb(painting: str) -> bytes:
+    """The room painted one flat colour per object (floor slab 1, walls 2, chair 3): by vertex
+    colour, by vertex colour on primitives that also have a material (as most exporters
+    write them), or by texture (an RGBA atlas of the objects' colours, as HM3D ships)."""
+    atlas = Image.fromarray(np.array([[[*OBJECT_COLOURS[o], 255] for o in (1, 2, 3)]], np.uint8)).resize((48, 16), Image.NEAREST)
+    painted = []
+    for k, p in enumerate(_room_parts()):
+        obj = 1 if k == 0 else 3 if k == 5 else 2
+        p = p.copy()
+        if painting == "texture":
+            uv = np.tile([(obj - 0.5) / 3, 0.5], (len(p.vertices), 1))
+            p.visual = trimesh.visual.TextureVisuals(uv=uv, material=trimesh.visual.material.PBRMaterial(baseColorTexture=atlas))
+        else:
+            p.visual = trimesh.visual.ColorVisuals(p, vertex_colors=np.tile([*OBJECT_COLOURS[obj], 255], (len(p.vertices), 1)))
+        painted.append(p)
+    glb = _export(painted)
+    if painting == "vertex+material":
+        doc, binary = split_glb(glb, "semantic.glb")
+        doc["materials"] = [{"pbrMetallicRoughness": {"baseColorFactor": [1, 1, 1, 1]}}]
+        for mesh in doc["meshes"]:
+            for primitive in mesh["primitives"]:
+                primitive["material"] = 0
+        glb = join_glb(doc, binary)
+    return glb
+
+
+def write_hm3d_scene(folder, scene_id: str, basis: bool = True, semantics: bool = True, painting: str = "vertex"):
+    """``{NNNNN-id}/{id}.basis.glb`` (KTX2 textures), ``{id}.semantic.glb`` (``painting``: see
+    :func:`_semantic_glb`) and ``{id}.semantic.txt``."""
     folder.mkdir(parents=True)
     texture = Image.fromarray(np.repeat(np.array([[[200, 40, 40]], [[40, 40, 200]]], np.uint8), 16, axis=0).repeat(32, axis=1))
     parts = [_textured(p, texture) for p in _room_parts()]
     glb = _export(parts)
     (folder / (f"{scene_id}.basis.glb" if basis else f"{scene_id}.glb")).write_bytes(to_basisu(glb) if basis else glb)
     if semantics:
-        painted = []
-        for k, p in enumerate(_room_parts()):
-            obj = 1 if k == 0 else 3 if k == 5 else 2
-            p = p.copy()
-            p.visual = trimesh.visual.ColorVisuals(p, vertex_colors=np.tile([*OBJECT_COLOURS[obj], 255], (len(p.vertices), 1)))
-            painted.append(p)
-        (folder / f"{scene_id}.semantic.glb").write_bytes(_export(painted))
+        (folder / f"{scene_id}.semantic.glb").write_bytes(_semantic_glb(painting))
         (folder / f"{scene_id}.semantic.txt").write_text(SEMANTIC_TXT)
     (folder / f"{scene_id}.basis.navmesh").write_bytes(b"\0navmesh, not read")
     return folder
@@ -89,9 +110,9 @@ def write_hm3d_scene(folder, scene_id: str, basis: bool = True, semantics: bool 
 @pytest.fixture(scope="module")
 def hm3d_root(tmp_path_factory):
     root = tmp_path_factory.mktemp("scene_datasets") / "hm3d"
-    write_hm3d_scene(root / "train" / "00000-aaaTrainOne", "aaaTrainOne")
+    write_hm3d_scene(root / "train" / "00000-aaaTrainOne", "aaaTrainOne", painting="texture")
     write_hm3d_scene(root / "train" / "00001-bbbTrainTwo", "bbbTrainTwo", basis=False)
-    write_hm3d_scene(root / "val" / "00800-cccValOne", "cccValOne")
+    write_hm3d_scene(root / "val" / "00800-cccValOne", "cccValOne", painting="vertex+material")
     (root / "hm3d_annotated_basis.scene_dataset_config.json").write_text("{}")
     return root
 
@@ -141,8 +162,10 @@ def test_undecodable_textures_load_untextured_with_one_warning(hm3d_root, tmp_pa
     assert not scene.materials and len(scene.faces) > 0
 
 
-def test_hm3d_semantics_map_colours_to_objects(hm3d_root):
-    scene = load_scene(hm3d_root / "train" / "00001-bbbTrainTwo")
+@pytest.mark.parametrize("folder", ["train/00001-bbbTrainTwo", "train/00000-aaaTrainOne", "val/00800-cccValOne"],
+                         ids=["vertex colours", "texture", "vertex colours under a material"])
+def test_hm3d_semantics_map_colours_to_objects(hm3d_root, folder):
+    scene = load_scene(hm3d_root / folder)
     assert set(np.unique(scene.face_instance)) == {1, 2, 3}
     names = {scene.category_names[c] for c in scene.instance_category.values()}
     assert names == {"floor", "wall, painted", "chair"}
@@ -165,6 +188,15 @@ def test_semantic_txt_quoted_commas_and_bad_rows(tmp_path):
     path.write_text('HM3D Semantic Annotations\n1,NOTHEX,"floor",0\n')
     with pytest.raises(SceneError, match="line 2"):
         read_semantic_txt(path)
+    path.write_bytes(b"\xef\xbb\xbf" + SEMANTIC_TXT.encode())  # a BOM before the header is not part of it
+    assert read_semantic_txt(path).category == table.category
+    bad = {'1,FF0000,"a,0\n2,00FF00,"b",0': "line 2",  # an open quote does not swallow the next row
+           "1,FFFFFFF,floor,0": "not 6 hex digits", '1,FF0000,"a",0\n1,00FF00,"b",0': "object 1 is listed twice",
+           "1,FF0000,floor": "line 2", "": "lists no objects"}
+    for rows, message in bad.items():
+        path.write_text(f"HM3D Semantic Annotations\n{rows}\n")
+        with pytest.raises(SceneError, match=message):
+            read_semantic_txt(path)
 
 
 def test_mp3d_splits_are_the_standard_lists(tmp_path):
@@ -180,7 +212,7 @@ def test_mp3d_splits_are_the_standard_lists(tmp_path):
     assert len(list_scenes("mp3d:all", root)) == 3
 
 
-def test_gibson_flat_layout_and_its_lists(tmp_path):
+def test_gibson_flat_layout_and_its_lists(tmp_path, monkeypatch):
     train, val = split_ids("gibson", "train"), split_ids("gibson", "val")
     assert (len(train), len(val)) == (72, 14) and not set(train) & set(val)
     gibson = tmp_path / "gibson"
@@ -196,6 +228,12 @@ def test_gibson_flat_layout_and_its_lists(tmp_path):
     assert scene.up_axis == "z" and scene.unit_scale == 1.0  # habitat's gravity along -Z: episode starts convert as they are
     with pytest.raises(SceneError, match="found 0 scenes"):
         list_scenes("replica", gibson)
+    # run from scene_datasets/: a bare "gibson" with a data root is the dataset, not the folder of that name
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv(DATA_ENV, raising=False)
+    assert len(list_scenes("gibson", ".")) == 14
+    with pytest.raises(SceneError, match="several meshes in folder gibson .*--scenes gibson --data-root gibson"):
+        list_scenes("gibson")  # no root: the folder, which names the fix
 
 
 _QUADS = np.array([[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]])  # outward
@@ -318,6 +356,37 @@ def test_bad_episode_files(tmp_path):
         read_episodes(_write_episodes(tmp_path / "bad" / "val.json.gz", bad))
     with pytest.raises(SceneError, match="holds no episodes"):
         read_episodes(_write_episodes(tmp_path / "empty" / "val.json.gz", []))
+    with pytest.raises(SceneError, match="is a folder: give the episode file inside it"):
+        read_episodes(tmp_path / "empty")
+    # a bad episode in a content/ file is named by that file and its own index
+    split = tmp_path / "content_split" / "val"
+    _write_episodes(split / "val.json.gz", EPISODES[:1], top_level=False)
+    _write_episodes(split / "content" / "B.json.gz", bad)
+    with pytest.raises(SceneError, match=r"content/B\.json\.gz: episode 0 \('7'\)"):
+        read_episodes(split / "val.json.gz")
+
+
+def test_replica_episode_scene_ids_name_the_scene_folder():
+    from eme_nav.scene.datasets import scene_id
+
+    assert scene_id(Path("replica/apartment_0/habitat/mesh_semantic.ply")) == "apartment_0"
+    assert scene_id(Path("replica/apartment_0/mesh.ply")) == "apartment_0"
+    assert scene_id(Path("mp3d/17DRP5sb8fy/17DRP5sb8fy.glb")) == "17DRP5sb8fy"
+
+
+def test_a_tall_narrow_house_in_habitat_layout_loads_z_up(tmp_path):
+    """Habitat's datasets are Z-up metres: a three-storey townhouse (15 x 5 m, 9 m tall), which
+    the axis guess would read on its side, loads upright once its navmesh says it is habitat's."""
+    parts = [p for k in range(3) for p in room(0, 0, 15, 5, z=3.0 * k, h=3.0)]
+    glb = tmp_path / "gibson" / "Cantwell.glb"
+    glb.parent.mkdir()
+    glb.write_bytes(_export(parts))
+    assert load_scene(glb).up_axis == "y"  # the guess, on a bare mesh
+    (tmp_path / "gibson" / "Cantwell.navmesh").write_bytes(b"\0navmesh, not read")
+    scene = load_scene(glb)
+    assert scene.up_axis == "z" and scene.unit_scale == 1.0
+    assert 9.0 <= np.ptp(scene.vertices, axis=0)[2] < 9.5 and np.ptp(scene.vertices, axis=0)[0] > 14.9  # upright
+    assert any("habitat-sim dataset layout" in n for n in scene.notes)
 
 
 def test_eval_from_habitat_starts(hm3d_root, tmp_path, capsys, monkeypatch):
@@ -337,7 +406,19 @@ def test_eval_from_habitat_starts(hm3d_root, tmp_path, capsys, monkeypatch):
     assert [e["episode_id"] for e in result["episodes"]] == ["0", "1"]
     assert result["unnavigable_starts"] == [{"episode_id": "2", "scene": "cccValOne", "position": [30.0, 30.0, 0.0]}]
     assert result["episode_starts"] == 3 and result["scenes_without_episodes"] == []
+    assert result["starts_on_other_scenes"] == {}
     assert len(loads) == 1  # the env without the unnavigable start shares the world already loaded
+    # starts on a scene outside the split are counted and said; starts all off the map are an error
+    elsewhere = EPISODES[:1] + [{**EPISODES[0], "episode_id": "9", "scene_id": "hm3d/val/00900-XYZ/XYZ.basis.glb"}]
+    path = _write_episodes(tmp_path / "other" / "val.json.gz", elsewhere)
+    assert main(["eval", "--agent", "random", "--scenes", "hm3d:val", "--data-root", str(hm3d_root),
+                 "--episodes-file", str(path), "--steps", "2", "--quiet", "--out", str(tmp_path / "out2")]) == 0
+    assert "1 of the 2 episode starts are on scenes outside 'hm3d:val' (XYZ): not run" in capsys.readouterr().out
+    assert json.loads((tmp_path / "out2" / "eval.json").read_text())["starts_on_other_scenes"] == {"XYZ": 1}
+    path = _write_episodes(tmp_path / "off" / "val.json.gz", EPISODES[2:])
+    assert main(["eval", "--agent", "random", "--scenes", "hm3d:val", "--data-root", str(hm3d_root),
+                 "--episodes-file", str(path), "--steps", "2", "--quiet"]) != 0
+    assert "none of the 1 episode starts on 1 scene(s) is on the navigable map" in capsys.readouterr().err
 
 
 def test_cli_refuses_a_missing_split_before_work(tmp_path, capsys):

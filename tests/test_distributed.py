@@ -20,7 +20,7 @@ import torch
 import torch.multiprocessing as mp
 
 from eme_nav.errors import DistributedError
-from eme_nav.rl.distributed import Group, join, split_for_rank
+from eme_nav.rl.distributed import Group, RolloutTracker, join, split_for_rank
 from eme_nav.rl.normalize import RunningMeanStd
 from eme_nav.training.train import TrainConfig, build_policy, load_checkpoint, parameter_digest, train
 from eme_nav.bonus.registry import make_bonus
@@ -64,6 +64,37 @@ def test_collectives_on_two_gloo_processes(tmp_path):
         np.testing.assert_allclose(r["var"], alone.var, rtol=1e-9)
         assert r["count"] == pytest.approx(alone.count)
         assert r["gathered"] == [0, 10] and r["broadcast"] == "from 0" and r["sum"] == 3.0
+
+
+def _tracker(rank: int, world: int, port: int, out: str) -> None:
+    import torch.distributed as dist
+
+    os.environ.update(RANK=str(rank), WORLD_SIZE=str(world), LOCAL_RANK=str(rank), LOCAL_WORLD_SIZE=str(world),
+                      MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
+    group = join(torch.device("cpu"), timeout_s=60)
+    half, all_of_them = RolloutTracker(group, 0.5, min_steps=32), RolloutTracker(group, 1.0, min_steps=32)
+    sequences = RolloutTracker(group, 0.5, min_steps=20, granularity=32)  # the floor rounds up to a whole sequence
+    result = {}
+    if rank == 1:
+        half.finished(0)  # rank 1 is done with update 0's rollout
+    dist.barrier()
+    if rank == 0:
+        result = {"before_the_floor": half.should_stop(0, 31), "at_the_floor": half.should_stop(0, 32),
+                  "all_needed": all_of_them.should_stop(0, 100), "off_a_sequence": sequences.should_stop(0, 40),
+                  "on_a_sequence": sequences.should_stop(0, 64), "next_update": half.should_stop(1, 64),
+                  "first_sequence": sequences.should_stop(0, 32)}
+        half.forget(0)
+        result["forgotten"] = half.should_stop(0, 64)
+    Path(out, f"rank{rank}.json").write_text(json.dumps(result))
+    group.close()
+
+
+def test_the_rollout_tracker_preempts_once_enough_ranks_are_done(tmp_path):
+    mp.spawn(_tracker, args=(2, _free_port(), str(tmp_path)), nprocs=2, join=True)
+    seen = json.loads((tmp_path / "rank0.json").read_text())
+    assert seen == {"before_the_floor": False, "at_the_floor": True, "all_needed": False, "off_a_sequence": False,
+                    "on_a_sequence": True, "next_update": False, "first_sequence": True, "forgotten": False}
+    assert not RolloutTracker(Group(), 0.5).should_stop(0, 100)  # a single process never preempts
 
 
 def test_a_single_process_group_is_the_identity():
@@ -226,3 +257,35 @@ def test_a_killed_rank_ends_the_run_on_every_rank_and_names_it(tmp_path, two_hou
     # and the surviving rank ends with one line of ours, however it learnt of the loss
     assert re.search(r"eme-nav: error: rank 0: (stopped by the launcher|the \w+ exchange with the other ranks failed)",
                      output), output[-3000:]
+
+
+def _straggling_run(rank: int, world: int, port: int, scenes: str, out: str) -> None:
+    """One rank of a 2-rank run whose rank 1 steps its (real) environments 60 ms slower."""
+    os.environ.update(RANK=str(rank), WORLD_SIZE=str(world), LOCAL_RANK=str(rank), LOCAL_WORLD_SIZE=str(world),
+                      MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
+    if rank == 1:
+        from eme_nav.env.vector import ExploreVectorEnv
+
+        step = ExploreVectorEnv.step
+
+        def slow(self, actions):
+            time.sleep(0.06)
+            return step(self, actions)
+
+        ExploreVectorEnv.step = slow
+    config = TrainConfig(scenes=scenes, bonus="eme", num_envs=1, total_steps=3 * 2 * 32, resolution=36, episode_steps=24,
+                         checkpoint_every=1, sync_frac=0.5, ppo=PPOConfig(num_steps=32, num_minibatches=2))
+    train(config, out, progress=False)
+
+
+def test_sync_frac_preempts_a_straggling_rank_and_counts_the_steps_it_collected(tmp_path, two_houses):
+    run = tmp_path / "dd"
+    mp.spawn(_straggling_run, args=(2, _free_port(), str(two_houses), str(run)), nprocs=2, join=True)
+    rows = _rows(run)
+    assert len(rows) == 3  # the planned updates, each on fewer steps
+    collected = [int(r["steps_collected"]) for r in rows]
+    # rank 0 collects its 32 steps; the straggler stops once rank 0 is done, at 8 steps at the least (a quarter)
+    assert all(32 + 8 <= c < 64 for c in collected) and {r["ranks_preempted"] for r in rows} == {"1"}, collected
+    assert [int(r["global_step"]) for r in rows] == list(np.cumsum(collected))
+    ckpt = load_checkpoint(run / "ckpt.pt")  # written only once both ranks' parameter digests agreed
+    assert ckpt["global_step"] == sum(collected) and ckpt["update"] == 3

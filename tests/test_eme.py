@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 import torch
@@ -266,3 +268,30 @@ def test_episodic_counter_keys_and_resets():
     assert counter.visit(poses, nxt, starts)[:, 0].tolist() == [2, 1, 1, 3]
     assert counter.visit(poses[:2], nxt[:2], torch.tensor([[False], [False]]))[:, 0].tolist() == [4, 2]  # same episode
     assert counter.visit(poses[:2], nxt[:2], torch.tensor([[True], [False]]))[:, 0].tolist() == [2, 1]  # a new one
+
+
+def test_a_preempted_rollout_trains_every_learned_bonus_with_as_many_steps():
+    """Under DD-PPO preemption ranks hold rollouts of different lengths; the gradient steps of
+    every learned bonus follow the planned rollout, so the ranks' all-reduces stay paired."""
+    from eme_nav.bonus.registry import BonusSpec, make_bonus
+
+    t, n, res = 16, 2, 36
+    gen = torch.Generator().manual_seed(0)
+    full = RolloutStorage(t, n, (4, res, res), 3)
+    full.x.copy_(torch.rand(full.x.shape, generator=gen))
+    full.next_x.copy_(torch.rand(full.next_x.shape, generator=gen))
+    full.actions.copy_(torch.randint(0, 3, (t, n), generator=gen))
+    full.logits.copy_(torch.randn(t, n, 3, generator=gen))
+    full.episode_start[0] = True
+    cut = copy.copy(full)
+    cut.steps = 5
+    batches = {"full": full.transitions(), "cut": cut.filled().transitions()}
+    assert batches["cut"].shape == (5, n) and batches["cut"].planned_transitions == t * n
+    for name in ("eme", "rnd", "noveld", "icm", "ride", "e3b", "liberty"):
+        steps = {}
+        for which, batch in batches.items():
+            bonus = make_bonus(name, BonusSpec(in_channels=4, height=res, width=res, num_actions=3, num_envs=n, seed=1))
+            bonus.compute(batch)
+            bonus.update(batch)
+            steps[which] = max(int(s["step"]) for s in bonus.optimizer.state.values())
+        assert steps["full"] == steps["cut"] >= 1, (name, steps)

@@ -244,3 +244,48 @@ def test_ppo_update_flops_count_every_epoch_and_minibatch_forward_and_backward()
             policy(torch.zeros(32, 4, 64, 64), policy.initial_hidden(32), torch.zeros(32, dtype=torch.bool))
     per_epoch = flops / config.ppo.epochs
     assert 2 * forward.get_total_flops() < per_epoch < 3.1 * forward.get_total_flops()  # backward ~2x forward
+
+
+def test_a_rollout_cut_short_keeps_its_steps_and_the_next_one_goes_on():
+    """DD-PPO's preemption ends a rollout early: the storage says how many steps it holds, the
+    filled part is a view of them, and the next rollout continues the same episodes."""
+    from eme_nav.env.core import EnvConfig
+    from eme_nav.render.camera import CameraConfig
+    from eme_nav.sim.simulator import SimConfig
+
+    envs = ExploreVectorEnv(2, "test", EnvConfig(sim=SimConfig(camera=CameraConfig(width=64, height=64)), max_steps=50))
+    enc = EncoderConfig()
+    policy = ActorCritic(enc, 64, 64, 3)
+    storage = RolloutStorage(8, 2, (4, 64, 64), 3)
+    rollout = Rollout(envs, enc, seed=0, hidden=policy.initial_hidden(2))
+    gen = torch.Generator().manual_seed(0)
+    asked = []
+    rollout.collect(policy, storage, gen, stop=lambda steps: asked.append(steps) or steps == 3)
+    assert storage.steps == 3 and asked == [1, 2, 3]
+    filled = storage.filled()
+    assert filled.num_steps == 3 and filled.x.shape[:2] == (3, 2) and filled.hidden.shape[0] == 3
+    assert filled.x.data_ptr() == storage.x.data_ptr()  # views, not copies
+    moved = filled.transitions()
+    assert moved.shape == (3, 2) and moved.planned_transitions == 16
+    assert moved.own_successors()[-1].all()  # the last kept step's successor is its own next_x
+    last = storage.next_x[2].clone()
+    rollout.collect(policy, storage, gen)
+    assert storage.steps == 8 and storage.filled() is storage
+    assert torch.equal(storage.x[0], last) and not storage.episode_start[0].any()  # the same episodes go on
+
+
+def test_the_preemption_floor_keeps_the_minibatch_count_of_a_full_rollout():
+    from eme_nav.rl.ppo import _minibatches, minibatch_floor
+
+    for recurrent, cfg, n in [(False, PPOConfig(num_steps=16, num_minibatches=16), 1),
+                              (False, PPOConfig(num_steps=128, num_minibatches=4), 8),
+                              (True, PPOConfig(num_steps=128, num_minibatches=16, sequence_length=16), 4),
+                              (True, PPOConfig(num_steps=64, num_minibatches=2, sequence_length=32), 1)]:
+        floor = minibatch_floor(cfg, n, recurrent)
+        length = cfg.sequence_length if recurrent else 1
+        count = lambda t: len(_minibatches(recurrent, t, n, length if recurrent else t, cfg.num_minibatches, None))  # noqa: E731
+        assert count(floor) == count(cfg.num_steps), (recurrent, cfg, n)
+        if floor > length:
+            assert count(floor - length) < count(cfg.num_steps)  # the floor is the fewest steps that keep it
+    # a sequence length that does not divide the rollout: it is never cut
+    assert minibatch_floor(PPOConfig(num_steps=20, sequence_length=16), 8, True) == 20

@@ -105,8 +105,9 @@ def test_a_run_folder_is_never_overwritten_silently_and_a_run_can_be_extended(tm
         train(TrainConfig(bonus="none", total_steps=2 * 2 * 16, seed=9, **TINY), tmp_path, resume=True, progress=False)
     with pytest.raises(ConfigError, match="already holds a training run .*--resume, or replace it with --overwrite"):
         train(cfg, tmp_path, progress=False)
-    longer = TrainConfig(bonus="none", total_steps=3 * 2 * 16, **TINY)
-    train(longer, tmp_path, resume=True, progress=False)  # extended by one update
+    # extended by one update, with the data root named differently (a dataset may move between sessions)
+    longer = TrainConfig(bonus="none", total_steps=3 * 2 * 16, data_root=str(tmp_path), **TINY)
+    train(longer, tmp_path, resume=True, progress=False)
     assert [int(r["update"]) for r in rows(tmp_path)] == [1, 2, 3]
     with pytest.raises(ConfigError, match="total_steps differ"):  # shrinking is not extending
         train(cfg, tmp_path, resume=True, progress=False)

@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     scene = load_scene(args.scene)  # its faces carry the objects of {id}_semantic.ply
     objects = sorted(int(i) for i in np.unique(scene.face_instance) if i > 0)
     rng = np.random.default_rng(0)
-    colours = {obj: c for obj, c in zip(objects, rng.choice(1 << 24, len(objects), replace=False))}
+    colours = {obj: c for obj, c in zip(objects, 1 + rng.choice((1 << 24) - 1, len(objects), replace=False))}  # 0 is black
     face_rgb = np.zeros((len(scene.faces), 3), np.uint8)  # unannotated: black, as no object's colour
     for obj, c in colours.items():
         face_rgb[scene.face_instance == obj] = [(c >> 16) & 255, (c >> 8) & 255, c & 255]
@@ -70,7 +70,8 @@ def main(argv: list[str] | None = None) -> int:
     painted = trimesh.Trimesh(vertices, np.arange(len(vertices)).reshape(-1, 3), process=False,
                               vertex_colors=np.repeat(face_rgb, 3, axis=0))
     painted.export(folder / f"{scene_id}.semantic.glb")
-    rows = [SEMANTIC_HEADER] + [f'{obj},{colours[obj]:06X},"{scene.instance_names.get(obj, "object")}",0' for obj in objects]
+    name = lambda obj: scene.instance_names.get(obj, "object").replace('"', "'")  # noqa: E731  (one row per line)
+    rows = [SEMANTIC_HEADER] + [f'{obj},{colours[obj]:06X},"{name(obj)}",0' for obj in objects]
     (folder / f"{scene_id}.semantic.txt").write_text("\n".join(rows) + "\n")
     print(f"wrote {folder}: {len(objects)} objects")
     return 0

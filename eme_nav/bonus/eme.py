@@ -214,7 +214,8 @@ class EME(LearnedBonus):
             if batch.logits is None:
                 raise ValueError("EME needs the rollout's policy logits (Transitions.logits) for Eq. 8's zeta")
             zeta = self.zeta(batch.flat("x"), batch.flat("logits"))
-            reference = self.group.mean(zeta.mean()).to(zeta)  # every rank's rollout: one reference
+            total, count = self.group.sum(torch.stack([zeta.sum(), zeta.new_tensor(float(zeta.numel()))]))
+            reference = (total / count).to(zeta)  # every rank's rollout (of whatever length): one reference
             factor = zeta_scale(zeta, reference, self.config.max_scale)
             extra = {"zeta_raw": reference.item(), "scale_above_one": (factor > 1).float().mean().item(),
                      "scale_mean": factor.mean().item()}
@@ -261,7 +262,7 @@ class EME(LearnedBonus):
         boot = torch.poisson(torch.ones(batch.shape[0] * batch.shape[1], cfg.ensemble), generator=self.generator)
         self.replay.add(batch, boot=boot.to(self.device))
         sums: dict[str, list[torch.Tensor]] = {k: [] for k in ("metric_loss", "target", "reward_gap", "bootstrap", "kl")}
-        new = batch.shape[0] * batch.shape[1]
+        new = batch.planned_transitions  # the planned rollout's size: every DD-PPO rank takes as many steps
         for _ in range(steps_for(cfg.updates, new)):  # Eq. 9 on minibatches from D_tau
             mb = self.replay.sample(cfg.minibatch, self.generator)
             perm = self.permutation(len(mb["x"]))

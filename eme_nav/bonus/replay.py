@@ -52,8 +52,7 @@ class RolloutReplay:
             **{k: batch.flat(k).clone() for k in FIELDS},
             **extra,
         }
-        per_chunk = t * n
-        slots = max(1, self.capacity // per_chunk)
+        slots = max(1, self.capacity // batch.planned_transitions)  # a preempted (shorter) rollout takes a whole slot
         if len(self.chunks) < slots:
             self.chunks.append(chunk)
         else:

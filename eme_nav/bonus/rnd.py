@@ -236,11 +236,13 @@ class RND(LearnedBonus):
         cfg = self.config
         self.normalizer.update(*rollout_observations(batch), group=self.group)
         nx = batch.flat("next_x")
-        k = max(1, round(cfg.proportion * len(nx)))
+        # as many steps as the planned rollout gives, so DD-PPO ranks with preempted rollouts take as many
+        steps = min(cfg.updates_per_epoch, max(1, round(cfg.proportion * batch.planned_transitions)))
+        k = min(len(nx), max(steps, round(cfg.proportion * len(nx))))
         losses = []
         for _ in range(cfg.epochs):
             subset = self.permutation(len(nx))[:k]
-            for idx in subset.chunk(min(cfg.updates_per_epoch, k)):
+            for idx in torch.tensor_split(subset, steps):
                 loss = self.predictor_loss(nx[idx])
                 self.step(loss)
                 losses.append(loss.detach())

@@ -44,6 +44,7 @@ class Group:
     device: torch.device = field(default_factory=lambda: torch.device("cpu"))
     timeout_s: float = 300.0
     reduce_seconds: float = 0.0  # time spent in all-reduces since the last :meth:`take_reduce_seconds`
+    store: Any = None  # the rendezvous's key-value store (torch.distributed Store), for the rollout tracker
 
     @property
     def distributed(self) -> bool:
@@ -174,6 +175,55 @@ class Group:
                 dist.destroy_process_group()
 
 
+class RolloutTracker:
+    """DD-PPO's preemption of stragglers: once ``sync_frac`` of the ranks have finished their
+    rollout, the others stop collecting at their next step that is at least ``min_steps`` and a
+    multiple of ``granularity`` (a recurrent policy's sequence length, so its minibatches keep
+    whole sequences); every rank then updates on what it has.
+
+    Ranks count their finished rollouts in the group's store (one key per update, so no reset
+    can race a late reader), polled after every step: no collective, so a rank that is ahead
+    never waits inside the check. ``sync_frac = 0`` or a single process never preempts. The
+    caller picks ``min_steps`` so that PPO and every bonus take as many gradient steps on a cut
+    rollout as on a full one (:func:`eme_nav.rl.ppo.minibatch_floor`), keeping the ranks'
+    all-reduces paired."""
+
+    def __init__(self, group: Group, sync_frac: float, min_steps: int = 1, granularity: int = 1):
+        self.group, self.sync_frac = group, sync_frac
+        self.enabled = group.distributed and sync_frac > 0 and group.store is not None
+        self.needed = sync_frac * group.world_size
+        self.granularity = max(1, granularity)
+        self.min_steps = -(-max(1, min_steps) // self.granularity) * self.granularity
+
+    def _key(self, update: int) -> str:
+        return f"done/{update}"
+
+    def _count(self, update: int, add: int) -> int:
+        try:
+            return int(self.group.store.add(self._key(update), add))
+        except Exception as exc:  # the store's host is gone: the same end as a failed collective
+            raise self.group._lost("rollout tracker", exc) from None
+
+    def should_stop(self, update: int, steps: int) -> bool:
+        """After ``steps`` steps of update ``update``'s rollout: stop here (enough other ranks are done)?"""
+        if not self.enabled or steps < self.min_steps or steps % self.granularity:
+            return False
+        return self._count(update, 0) >= self.needed
+
+    def finished(self, update: int) -> None:
+        """This rank's rollout of ``update`` is over (complete or preempted)."""
+        if self.enabled:
+            self._count(update, 1)
+
+    def forget(self, update: int) -> None:
+        """Drop ``update``'s key (rank 0, once every rank is past its rollout: after a collective)."""
+        if self.enabled and self.group.is_main:
+            try:
+                self.group.store.delete_key(self._key(update))
+            except Exception as exc:
+                raise self.group._lost("rollout tracker", exc) from None
+
+
 def launched_by_torchrun() -> bool:
     return int(os.environ.get("WORLD_SIZE", "1")) > 1
 
@@ -222,7 +272,10 @@ def join(device: torch.device, timeout_s: float = 300.0) -> Group:
     except Exception as exc:
         raise DistributedError(f"rank {rank}: joining the {world}-rank group over {backend} failed ({exc}); check "
                                "torchrun's --rdzv-endpoint / MASTER_ADDR:MASTER_PORT and that every node can reach it") from None
-    return Group(rank, world, local_rank, device if backend == "nccl" else torch.device("cpu"), timeout_s)
+    # the store the group was built on (torchrun's agent store, or rank 0's for env:// launches): the
+    # rollout tracker counts finished rollouts in it without a collective, as habitat's DD-PPO does
+    store = dist.PrefixStore("eme_nav/rollouts", dist.distributed_c10d._get_default_store())
+    return Group(rank, world, local_rank, device if backend == "nccl" else torch.device("cpu"), timeout_s, store=store)
 
 
 def rank_device(device: torch.device) -> torch.device:

@@ -136,13 +136,28 @@ def explained_variance(pred: torch.Tensor, target: torch.Tensor) -> float:
     return float("nan") if var == 0 else 1.0 - (target - pred).var().item() / var
 
 
+def minibatch_floor(config: PPOConfig, num_envs: int, recurrent: bool) -> int:
+    """The fewest steps per env a rollout may be cut to (DD-PPO's preemption) and still split
+    into as many minibatches as a full one: ranks must take the same number of gradient steps.
+
+    A recurrent policy's rollout is cut only on whole sequences (never, where the sequence
+    length does not divide the rollout: it then trains on the whole rollout as one sequence)."""
+    t, k = config.num_steps, config.num_minibatches
+    if not recurrent:
+        return -(-min(k, t * num_envs) // num_envs)
+    length = config.sequence_length
+    if t % length:
+        return t
+    return length * -(-min(k, (t // length) * num_envs) // num_envs)
+
+
 def _minibatches(recurrent: bool, t: int, n: int, length: int, k: int, generator: torch.Generator | None):
     """Flat step indices (``step * n + env``) of each minibatch: for a recurrent policy a
     ``(length, sequences)`` block, one column per sequence of consecutive steps of one env."""
     if not recurrent:
         perm = torch.randperm(t * n, generator=generator)
-        return [c for c in torch.chunk(perm, min(k, t * n)) if c.numel()]
+        return list(torch.tensor_split(perm, min(k, t * n)))
     starts = torch.arange(0, t, length)[:, None] * n + torch.arange(n)  # (chunks, envs): first step of each sequence
     perm = starts.reshape(-1)[torch.randperm(starts.numel(), generator=generator)]
     offsets = torch.arange(length)[:, None] * n
-    return [offsets + c for c in torch.chunk(perm, min(k, perm.numel())) if c.numel()]
+    return [offsets + c for c in torch.tensor_split(perm, min(k, perm.numel()))]

@@ -11,6 +11,7 @@ written on the CPU and moved to the device once per rollout (:meth:`RolloutStora
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import torch
@@ -29,6 +30,8 @@ class Transitions:
         logits: the acting policy's action logits at ``s_t`` (T, N, A), where they were kept.
         terminated: the episode ended after step ``t`` in a terminal state (not by the time
             limit), where known; a bootstrapped target stops there.
+        planned: the transitions the rollout was planned to hold (``T x N`` unless DD-PPO cut it
+            short): learned bonuses size their gradient steps by it, so every rank takes as many.
     """
 
     x: torch.Tensor
@@ -41,6 +44,11 @@ class Transitions:
     next_poses: torch.Tensor
     logits: torch.Tensor | None = None
     terminated: torch.Tensor | None = None
+    planned: int | None = None
+
+    @property
+    def planned_transitions(self) -> int:
+        return self.planned if self.planned is not None else self.actions.numel()
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -70,7 +78,10 @@ def channels_last_zeros(*lead: int, shape: tuple[int, int, int], device: torch.d
 
 
 class RolloutStorage:
-    """Fixed-size buffers for ``num_steps`` steps of ``num_envs`` environments."""
+    """Fixed-size buffers for ``num_steps`` steps of ``num_envs`` environments.
+
+    ``steps`` is how many of them the last rollout filled (fewer than ``num_steps`` when DD-PPO
+    preempted it); :meth:`filled` is the storage of just those."""
 
     def __init__(self, num_steps: int, num_envs: int, obs_shape: tuple[int, int, int], num_actions: int,
                  hidden_size: int = 0, device: torch.device | str = "cpu"):
@@ -92,6 +103,18 @@ class RolloutStorage:
         self.bootstrap = torch.zeros(t, n)  # V(terminal observation) where an episode was truncated
         self.hidden = torch.zeros(t, n, hidden_size, device=self.device)  # the recurrent state step t acted from
         self.last_value = torch.zeros(n)
+        self.steps = self.planned_steps = t
+
+    def filled(self) -> "RolloutStorage":
+        """The first ``steps`` steps, as a storage of views (itself when the rollout is complete)."""
+        if self.steps == self.num_steps:
+            return self
+        view = copy.copy(self)
+        for name, value in vars(self).items():
+            if isinstance(value, torch.Tensor) and value.dim() >= 2:
+                setattr(view, name, value[: self.steps])
+        view.num_steps = self.steps
+        return view
 
     @property
     def dones(self) -> torch.Tensor:
@@ -106,5 +129,5 @@ class RolloutStorage:
             x=self.x, next_x=self.next_x, actions=self.on_device("actions"), rewards=self.on_device("rewards"),
             dones=self.dones.to(self.device), episode_start=self.on_device("episode_start"),
             poses=self.poses, next_poses=self.next_poses, logits=self.on_device("logits"),
-            terminated=self.on_device("terminated"),
+            terminated=self.on_device("terminated"), planned=self.planned_steps * self.num_envs,
         )

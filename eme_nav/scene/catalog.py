@@ -36,7 +36,7 @@ def list_scenes(spec: str | Path | list | tuple, data_root: str | Path | None = 
         if not out:
             raise SceneError("the scene list is empty: give at least one scene or split folder")
         return out
-    if is_dataset_spec(str(spec)):
+    if is_dataset_spec(str(spec), data_root):
         return dataset_scenes(str(spec), data_root)
     p = Path(spec)
     if not p.exists() and str(spec) in SPLITS:

@@ -11,6 +11,7 @@ Sources and layouts: ``docs/datasets.md``.
 from __future__ import annotations
 
 import os
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -37,9 +38,14 @@ DATASETS = {
 }
 
 
-def is_dataset_spec(spec: str) -> bool:
-    """``hm3d:train``, ``mp3d:val``, ``gibson`` or ``replica:all``: a known dataset name first."""
-    return str(spec).split(":", 1)[0] in DATASETS and not Path(str(spec)).exists()
+def is_dataset_spec(spec: str, root: str | Path | None = None) -> bool:
+    """``hm3d:train``, ``mp3d:val``, ``gibson`` or ``replica:all``: a known dataset name first.
+    A bare name (``gibson``) is the dataset when a data root is given (``root`` or
+    ``$EME_NAV_DATA``), else a folder of that name in the working directory wins."""
+    spec = str(spec)
+    if spec.split(":", 1)[0] not in DATASETS:
+        return False
+    return ":" in spec or root is not None or bool(os.environ.get(DATA_ENV)) or not Path(spec).exists()
 
 
 def data_root(root: str | Path | None, dataset: str) -> Path:
@@ -125,10 +131,29 @@ def hm3d_mesh(folder: Path) -> Path | None:
     return None
 
 
+def habitat_layout(mesh: Path) -> bool:
+    """Is ``mesh`` laid out as habitat-sim's MP3D, HM3D, Gibson or Replica downloads are? Those
+    keep a navmesh of the mesh's name beside it (``{id}.navmesh``, HM3D's ``{id}.basis.navmesh``)
+    or, for Replica, a ``habitat/`` folder beside ``mesh.ply``. All four store Z-up metres (habitat
+    turns them Y-up itself), so the loader takes that instead of guessing: a tall, narrow house
+    would otherwise be read on its side. (Datasets whose navmeshes live elsewhere, as ReplicaCAD's
+    and HSSD's Y-up stages, are not matched.)"""
+    mesh = Path(mesh)
+    stem = mesh.name.split(".", 1)[0]
+    if any((mesh.parent / f"{stem}{middle}.navmesh").is_file() for middle in ("", ".basis")):
+        return True
+    if mesh.name.endswith(".basis.glb") or re.fullmatch(rf"\d{{5}}-{re.escape(stem)}", mesh.parent.name):
+        return True  # HM3D's {NNNNN-id}/{id}(.basis).glb, navmesh or not
+    return mesh.name == "mesh.ply" and (mesh.parent / "habitat").is_dir()
+
+
 def scene_id(path: Path) -> str:
     """The id habitat's episode files name a scene by: the mesh's stem (``TEEsavR23oF`` for
-    ``TEEsavR23oF.basis.glb``), or the folder for Replica's ``{scene}/mesh.ply``."""
+    ``TEEsavR23oF.basis.glb``), or the scene folder for Replica's ``{scene}/mesh.ply`` and
+    ``{scene}/habitat/mesh_semantic.ply``."""
     path = Path(path)
     if path.name == "mesh.ply":
         return path.parent.name
+    if path.parent.name == "habitat" and path.name.startswith("mesh_semantic"):
+        return path.parent.parent.name
     return path.name.split(".", 1)[0]

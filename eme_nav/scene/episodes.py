@@ -69,34 +69,38 @@ class EpisodeStart:
 
 def read_episodes(path: str | Path) -> list[EpisodeStart]:
     """Every episode start of a habitat-lab episode file. As habitat-lab's ``PointNavDatasetV1``
-    does, a ``content/`` folder beside the file (HM3D's and Gibson's v1 splits) holds the
-    episodes per scene, ``content/{scene}.json.gz``, and is read instead of the file's own list."""
+    does, a ``content/`` folder beside the file (HM3D's and Gibson's v1 splits) adds the episodes
+    of each scene, ``content/{scene}.json.gz``, to the file's own list (empty in those splits)."""
     path = Path(path).expanduser()
     doc = _read_json_gz(path)
     if not isinstance(doc.get("episodes"), list):
         raise SceneError(f"{path} has no 'episodes' list: give a habitat-lab PointNav/ObjectNav episode file ({{split}}.json.gz)")
     content = path.parent / "content"
+    files = [(path, doc["episodes"])]
     if content.is_dir():
-        episodes = [e for f in sorted(content.glob("*.json.gz")) for e in _read_json_gz(f).get("episodes", [])]
-    else:
-        episodes = doc["episodes"]
-    if not episodes:
+        files += [(f, _read_json_gz(f).get("episodes", [])) for f in sorted(content.glob("*.json.gz"))]
+    out = [_start(e, k, f) for f, episodes in files for k, e in enumerate(episodes)]
+    if not out:
         raise SceneError(f"{path} holds no episodes{' (nor does ' + str(content) + ')' if content.is_dir() else ''}: "
                          "give the split's episode file")
-    out = []
-    for k, e in enumerate(episodes):
-        try:
-            position = habitat_to_mesh(np.asarray(e["start_position"], np.float64).reshape(3))
-            yaw = habitat_rotation_to_yaw(e["start_rotation"])
-            out.append(EpisodeStart(str(e.get("episode_id", k)), scene_id(Path(e["scene_id"])),
-                                    tuple(round(float(c), 6) for c in position), round(yaw, 6)))
-        except (KeyError, TypeError, ValueError) as exc:
-            raise SceneError(f"{path}: episode {k} ({e.get('episode_id', '?') if isinstance(e, dict) else e!r}) is not a "
-                             f"habitat episode with scene_id, start_position [x, y, z] and start_rotation [x, y, z, w] ({exc})") from exc
     return out
 
 
+def _start(e, k: int, path: Path) -> EpisodeStart:
+    """Episode ``k`` of the file ``path`` (the file and index an error names)."""
+    try:
+        position = habitat_to_mesh(np.asarray(e["start_position"], np.float64).reshape(3))
+        yaw = habitat_rotation_to_yaw(e["start_rotation"])
+        return EpisodeStart(str(e.get("episode_id", k)), scene_id(Path(e["scene_id"])),
+                            tuple(round(float(c), 6) for c in position), round(yaw, 6))
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise SceneError(f"{path}: episode {k} ({e.get('episode_id', '?') if isinstance(e, dict) else e!r}) is not a "
+                         f"habitat episode with scene_id, start_position [x, y, z] and start_rotation [x, y, z, w] ({exc})") from exc
+
+
 def _read_json_gz(path: Path) -> dict:
+    if path.is_dir():
+        raise SceneError(f"{path} is a folder: give the episode file inside it ({{split}}.json.gz)")
     if not path.is_file():
         raise SceneError(f"episode file not found: {path}")
     try:

@@ -89,7 +89,8 @@ def decode_basisu_glb(data: bytes, path: Path, max_size: int | None = None) -> b
                 pngs[source] = buffer.getvalue()
     except Exception as exc:  # ImportError, a KeyError on a broken document, alktx2's own errors on bad KTX2
         warnings.warn(f"the KTX2 (Basis Universal) textures of {path} cannot be read ({type(exc).__name__}: {exc}): "
-                      "loading it untextured; `pip install alktx2`, or use the scene's plain {id}.glb", stacklevel=3)
+                      f"loading it untextured; `pip install alktx2`, or use the scene's plain "
+                      f"{path.name.replace('.basis.glb', '.glb').replace('.semantic.glb', '.glb')}", stacklevel=3)
         for material in doc.get("materials", []):
             material.get("pbrMetallicRoughness", {}).pop("baseColorTexture", None)
         pngs = {}
@@ -125,9 +126,10 @@ class SemanticTable:
 
 def read_semantic_txt(path: Path) -> SemanticTable:
     """Parse ``HM3D Semantic Annotations`` then rows ``object_id,HEXCOLOR,"category",region_id``
-    (a quoted category may hold commas)."""
+    (a quoted category may hold commas). Each line is one row: a broken quote cannot swallow the
+    rows after it."""
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        text = Path(path).read_text(encoding="utf-8-sig")  # a BOM some editors add is not part of the header
     except (OSError, UnicodeDecodeError) as exc:
         raise SceneError(f"cannot read {path}: {exc}") from exc
     lines = text.splitlines()
@@ -135,18 +137,26 @@ def read_semantic_txt(path: Path) -> SemanticTable:
         raise SceneError(f"{path} is not an HM3D semantic table (its first line must be {SEMANTIC_HEADER!r}): "
                          "remove it to load the scene without semantics")
     table = SemanticTable()
-    for n, row in enumerate(csv.reader(lines[1:]), start=2):
-        if not row:
+    for n, line in enumerate(lines[1:], start=2):
+        if not line.strip():
             continue
         try:
+            row = next(csv.reader([line], strict=True), [])
             obj, colour, category, region = row
+            if len(colour) != 6:
+                raise ValueError(f"colour {colour!r} is not 6 hex digits")
             obj = int(obj)
+            if obj in table.colour:
+                raise ValueError(f"object {obj} is listed twice")
             table.colour[obj] = int(colour, 16)
             table.category[obj] = category
             table.region[obj] = int(region)
-        except ValueError as exc:
-            raise SceneError(f"{path} line {n}: {','.join(row)!r} is not object_id,HEXCOLOR,\"category\",region_id "
+        except (ValueError, csv.Error) as exc:
+            raise SceneError(f"{path} line {n}: {line!r} is not object_id,HEXCOLOR,\"category\",region_id "
                              f"({exc}); fix the line or remove the file") from exc
+    if not table.colour:
+        raise SceneError(f"{path} lists no objects (only its header): download it again, or remove it to load the "
+                         "scene without semantics")
     return table
 
 
@@ -170,7 +180,14 @@ def face_colours(parts, path: Path) -> np.ndarray:
                 row = np.clip(((1.0 - uv[:, 1]) * h).astype(np.int64), 0, h - 1)  # trimesh's v points up
                 out.append(texels[row, col])
                 continue
-        if isinstance(visual, trimesh.visual.ColorVisuals) and visual.kind == "vertex":
+        # a textured visual without a usable texture may still carry glTF's COLOR_0 (exporters add a material)
+        painted = (visual.vertex_attributes.get("color") if isinstance(visual, trimesh.visual.TextureVisuals) else None)
+        if painted is not None and len(painted) == len(part.vertices):
+            painted = np.asarray(painted)
+            if painted.dtype.kind == "f":  # float COLOR_0 is in [0, 1]
+                painted = np.rint(np.clip(painted, 0.0, 1.0) * 255)
+            out.append(painted[:, :3][f[:, 0]])
+        elif isinstance(visual, trimesh.visual.ColorVisuals) and visual.kind == "vertex":
             out.append(np.asarray(visual.vertex_colors)[:, :3][f[:, 0]])
         elif isinstance(visual, trimesh.visual.ColorVisuals) and visual.kind == "face":
             out.append(np.asarray(visual.face_colors)[:, :3])

@@ -21,7 +21,7 @@ import trimesh
 from PIL import Image
 
 from eme_nav.errors import ConfigError, SceneError
-from eme_nav.scene.datasets import hm3d_mesh
+from eme_nav.scene.datasets import habitat_layout, hm3d_mesh
 from eme_nav.scene.hm3d import decode_basisu_glb, face_colours, objects_from_colours, read_semantic_txt, split_glb, uses_basisu
 from eme_nav.scene.mesh import Material, Scene
 from eme_nav.scene.mp3d import read_house, read_semantic_ply, transfer_face_labels
@@ -84,8 +84,10 @@ def resolve_mesh_path(path: str | Path) -> Path:
                 f"no mesh in folder {p}: expected {p.name}.glb or one .glb/.gltf/.obj/.ply file"
             )
         if len(meshes) > 1:
-            names = ", ".join(f.name for f in meshes)
-            raise SceneError(f"several meshes in folder {p} ({names}): pass the file you mean")
+            names = ", ".join(f.name for f in meshes[:5]) + (", ..." if len(meshes) > 5 else "")
+            flat = [f for f in meshes if habitat_layout(f)]  # a Gibson download: one flat folder of scenes
+            hint = f", or read it as a Gibson download: --scenes gibson --data-root {p}" if flat else ""
+            raise SceneError(f"several meshes in folder {p} ({names}): pass the file you mean{hint}")
         return meshes[0]
     if p.suffix.lower() not in MESH_SUFFIXES:
         raise SceneError(
@@ -106,10 +108,14 @@ def load_scene(path: str | Path, config: LoadConfig = LoadConfig()) -> Scene:
         bad = int((~np.isfinite(vertices)).any(1).sum())
         raise SceneError(f"{mesh_path} has {bad} vertices with NaN or infinite coordinates: repair the mesh (e.g. in Blender) and export it again")
 
-    rotation, up = _up_rotation(vertices, faces, config.up_axis)
-    notes.append(f"up axis: {up} ({'detected' if config.up_axis == 'auto' else 'given'})")
+    up_axis, unit_scale = config.up_axis, config.unit_scale
+    if habitat_layout(mesh_path):  # habitat-sim's datasets are Z-up metres: known, not guessed
+        up_axis, unit_scale = ("z" if up_axis == "auto" else up_axis), (1.0 if unit_scale == "auto" else unit_scale)
+        notes.append("habitat-sim dataset layout (a navmesh beside the mesh): Z-up metres unless --up/--scale say otherwise")
+    rotation, up = _up_rotation(vertices, faces, up_axis)
+    notes.append(f"up axis: {up} ({'detected' if up_axis == 'auto' else 'given'})")
     vertices = vertices @ rotation.T
-    scale = _unit_scale(vertices, mesh_path, config.unit_scale, notes)
+    scale = _unit_scale(vertices, mesh_path, unit_scale, notes)
     vertices = (vertices * scale).astype(np.float32)
 
     scene = Scene(

@@ -168,7 +168,9 @@ def _scene_env(scene: Path, episodes: int, env_config: EnvConfig, starts: list[E
     world = env.core.world(0)
     if world.scene.up_axis != "z" or world.scene.unit_scale != 1.0:
         raise SceneError(f"{scene} was loaded {world.scene.up_axis}-up at scale {world.scene.unit_scale:g}, but habitat's "
-                         "episode starts are in the Z-up metre frame of MP3D/Gibson/HM3D meshes: the loader misread the axes")
+                         "episode starts are in the Z-up metre frame of MP3D/Gibson/HM3D meshes: the loader guessed its axes "
+                         "because no navmesh of its name lies beside it: keep the download's {id}.navmesh (or HM3D's "
+                         "{id}.basis.navmesh) beside the mesh, so it is read as habitat's Z-up metres")
     good = [s for s in starts if world.navmap.is_navigable(np.array(s.position))]
     unnavigable += [{"episode_id": s.episode_id, "scene": s.scene, "position": list(s.position)} for s in starts if s not in good]
     if not good:
@@ -198,6 +200,10 @@ def _evaluate(agent, scenes, episodes: int, seed: int, env_config: EnvConfig, ou
             raise SceneError(f"none of the {len(starts)} episode starts is on one of the {len(paths)} scenes of {scenes!r} "
                              f"(the file names {', '.join(sorted(by_scene)[:3])}...): give the split the episode file is for")
         without = [str(p) for p in paths if scene_id(p) not in by_scene]
+        elsewhere = {name: len(v) for name, v in sorted(by_scene.items()) if name not in ours}
+        if elsewhere:
+            tqdm.write(f"eval: {sum(elsewhere.values())} of the {len(starts)} episode starts are on scenes outside "
+                       f"{scenes!r} ({', '.join(list(elsewhere)[:3])}{'...' if len(elsewhere) > 3 else ''}): not run")
         paths = [p for p in paths if scene_id(p) in by_scene]
     unnavigable: list[dict] = []
     out = Path(out) if out is not None else None
@@ -253,11 +259,15 @@ def _evaluate(agent, scenes, episodes: int, seed: int, env_config: EnvConfig, ou
                 sheet = contact_sheet([f[i] for _, f in frames], [f"step {t}" for t, _ in frames])
                 write_png(out / "sheets" / f"{scene_id(scene)}_ep{i}.png", sheet)
     bar.close()
+    if not episodes_out:  # every start was off our navigable map
+        raise SceneError(f"none of the {len(starts or [])} episode starts on {len(paths)} scene(s) is on the navigable map "
+                         f"(e.g. {unnavigable[0]['scene']} at {unnavigable[0]['position']} in our mesh frame): check that "
+                         "the episode file is for these scenes, and the scenes' navigable area (eme-nav topdown SCENE)")
     result = summarize(episodes_out)
     result.update(seed=seed, episodes_per_scene=episodes, episode_steps=env_config.max_steps, noisy_tv=noisy_tv)
     if starts is not None:
         result.update(episodes_per_scene=None, episode_starts=len(starts), unnavigable_starts=unnavigable,
-                      scenes_without_episodes=without)
+                      scenes_without_episodes=without, starts_on_other_scenes=elsewhere)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         write_json_atomic(result, out / "eval.json")
@@ -281,7 +291,7 @@ def summarize(episodes: list[Episode]) -> dict:
     overall = {"coverage": _mean_std([e.coverage for e in episodes]),
                "explored_m2": _mean_std([e.explored_m2 for e in episodes]), "episodes": len(episodes),
                "action_fractions": {name: round(n / total, 4) for name, n in taken.items()}}
-    if all(e.screen_in_view is not None for e in episodes):
+    if episodes and all(e.screen_in_view is not None for e in episodes):
         overall["screen_in_view"] = _mean_std([e.screen_in_view for e in episodes])
     return {
         "overall": overall,

@@ -20,6 +20,7 @@ import os
 import shutil
 import signal
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
@@ -35,11 +36,11 @@ from eme_nav.errors import ConfigError, DistributedError, EmeNavError, TrainingI
 from eme_nav.render.camera import CameraConfig
 from eme_nav.scene.catalog import list_scenes
 from eme_nav.rl.encoder import MIN_RESOLUTION, EncoderConfig, decode_observations, pack_observations
-from eme_nav.rl.distributed import Group, join, rank_device, split_for_rank, stopped_by_launcher
+from eme_nav.rl.distributed import Group, RolloutTracker, join, rank_device, split_for_rank, stopped_by_launcher
 from eme_nav.rl.hardware import CoreMeter, Hardware, adam, place, torch_threads
 from eme_nav.rl.normalize import RewardNormalizer
 from eme_nav.rl.policy import ActorCritic
-from eme_nav.rl.ppo import PPOBatch, PPOConfig, compute_gae, ppo_update
+from eme_nav.rl.ppo import PPOBatch, PPOConfig, compute_gae, minibatch_floor, ppo_update
 from eme_nav.rl.storage import RolloutStorage
 from eme_nav.sim.agent import ACTIONS
 from eme_nav.sim.simulator import SimConfig
@@ -81,6 +82,12 @@ class TrainConfig:
             turn off for splits too large to hold in memory at once).
         ranks: DD-PPO processes training together (set from torchrun's world size by
             :func:`train`); ``num_envs`` is per rank and ``total_steps`` counts all ranks' steps.
+        sync_frac: DD-PPO's preemption of stragglers: once this share of the ranks has finished
+            its rollout, the others stop theirs (after at least a quarter of it) and every rank
+            updates on what it has; 0 (the default) turns it off, habitat's DD-PPO uses 0.6. The
+            run still makes its planned number of updates, so with preemption it collects fewer
+            than ``total_steps`` steps (``global_step`` in metrics.csv counts the steps collected).
+            No effect in a single process.
         ppo: PPO settings (the paper's Habitat table by default).
     """
 
@@ -104,6 +111,7 @@ class TrainConfig:
     keep_checkpoints: tuple[int, ...] = ()
     preload_scenes: bool = True
     ranks: int = 1
+    sync_frac: float = 0.0
     ppo: PPOConfig = field(default_factory=PPOConfig)
 
     def __post_init__(self) -> None:
@@ -114,6 +122,8 @@ class TrainConfig:
                               f"convolutions accept; 64 is the default), got {self.resolution!r}", "resolution")
         if self.ranks < 1:
             raise ConfigError(f"ranks must be >= 1, got {self.ranks}")
+        if not 0.0 <= self.sync_frac <= 1.0:
+            raise ConfigError(f"must be a share of the ranks between 0 (off) and 1, got {self.sync_frac}", "sync_frac")
         rollout = self.ranks * self.num_envs * self.ppo.num_steps
         if self.total_steps < rollout:
             ranks = f"{self.ranks} ranks x " if self.ranks > 1 else ""
@@ -309,16 +319,20 @@ class Rollout:
                 self._pinned = packed
         return decode_observations(packed.to(self.device, non_blocking=True), self.encoder)
 
-    def collect(self, policy: ActorCritic, storage: RolloutStorage, generator: torch.Generator):
+    def collect(self, policy: ActorCritic, storage: RolloutStorage, generator: torch.Generator,
+                stop: Callable[[int], bool] | None = None):
         """Fill ``storage`` with one rollout; returns (finished episodes' (coverage, m²), last info, V(last obs)).
 
         ``storage.next_x[t]`` is the true next observation: at an episode end, the vector env's
         ``final_obs``; truncated episodes also get ``storage.bootstrap[t] = V(final obs)``.
+        ``stop(steps)``, asked after every step, may end the rollout early (DD-PPO's preemption);
+        ``storage.steps`` says how many steps it holds, and the next rollout goes on from there.
         """
         storage.bootstrap.zero_()
         finished: list[tuple[float, float]] = []
         info: dict = {}
         clock = time.perf_counter
+        storage.steps = storage.num_steps
         for t in range(storage.num_steps):
             start = clock()
             storage.hidden[t] = self.hidden
@@ -352,6 +366,9 @@ class Rollout:
                 finished += [(float(final["coverage"][i]), float(final["explored_m2"][i])) for i in done]
             self.episode_start = torch.as_tensor(terminated | truncated)
             self.time_policy += (acted - start) + (clock() - stepped)
+            if stop is not None and t + 1 < storage.num_steps and stop(t + 1):
+                storage.steps = t + 1
+                break
         start = clock()
         with torch.no_grad():
             _, last_value, _ = policy(self.x, self.hidden, self.episode_start)
@@ -419,7 +436,8 @@ def _prepare_run(config: TrainConfig, out: Path, resume: bool, overwrite: bool, 
                 f"--resume: {out} was trained on {saved.ranks} rank(s) and this launch has {config.ranks}; each rank's "
                 f"environments, random streams and replay buffer are its own, so resume it on {saved.ranks} "
                 f"({'plain eme-nav train' if saved.ranks == 1 else f'torchrun --nproc-per-node {saved.ranks} ...'})")
-        changed = changed_fields(saved, config)
+        # where a dataset lives may change between sessions ($EME_NAV_DATA or --data-root, a moved disk)
+        changed = [name for name in changed_fields(saved, config) if name != "data_root"]
         extended = changed == ["total_steps"] and config.total_steps > saved.total_steps
         if changed and not extended:
             raise ConfigError(f"--resume: {', '.join(changed)} differ from {out / 'config.json'}; resume with the same "
@@ -511,6 +529,11 @@ def _train(config: TrainConfig, out: Path, resume: bool, progress: bool, hardwar
     rollout = Rollout(envs, enc, seed=config.seed + 7919 * start_update + RANK_SEED * group.rank,
                       hidden=policy.initial_hidden(config.num_envs))
     per_update = config.ranks * config.num_envs * ppo.num_steps
+    # DD-PPO's preemption cuts a straggler's rollout after at least a quarter of it, on whole sequences, and
+    # never below the steps that keep its minibatch count (and so the ranks' all-reduces) the same
+    tracker = RolloutTracker(group, config.sync_frac,
+                             min_steps=max(math.ceil(0.25 * ppo.num_steps), minibatch_floor(ppo, config.num_envs, config.recurrent)),
+                             granularity=ppo.sequence_length if config.recurrent else 1)
     bar = tqdm(total=config.num_updates * per_update, initial=global_step, unit="step",
                desc=f"train {config.bonus}" + (f" ({config.ranks} ranks)" if group.distributed else ""),
                disable=not progress or not group.is_main)
@@ -523,20 +546,23 @@ def _train(config: TrainConfig, out: Path, resume: bool, progress: bool, hardwar
             rollout.time_env = rollout.time_policy = 0.0
             meter.busy_elsewhere()  # from here: what else ran during the rollout
             with torch_threads(hardware.rollout_threads):
-                finished, info, last_value = rollout.collect(policy, storage, generator)
+                finished, info, last_value = rollout.collect(policy, storage, generator,
+                                                             stop=lambda steps: tracker.should_stop(update, steps))
+            tracker.finished(update)
+            filled = storage.filled()
             threads = hardware.learner_threads(meter.busy_elsewhere())
             group.take_reduce_seconds()
             with torch_threads(threads):
                 t_bonus = time.perf_counter()
-                transitions = storage.transitions()
+                transitions = filled.transitions()
                 raw_bonus = bonus.compute(transitions)
-                scaled = (normalizer(raw_bonus, storage.dones) if config.normalize_bonus and config.bonus != "none"
+                scaled = (normalizer(raw_bonus, filled.dones) if config.normalize_bonus and config.bonus != "none"
                           else raw_bonus)
-                advantages, returns = advantages_and_returns(storage, config.coef * scaled, last_value, ppo)
+                advantages, returns = advantages_and_returns(filled, config.coef * scaled, last_value, ppo)
                 synchronize(device)
                 t_ppo = time.perf_counter()
-                batch = PPOBatch(storage.x, transitions.actions, storage.on_device("logprobs"), storage.on_device("values"),
-                                 advantages, returns, transitions.episode_start, storage.hidden)
+                batch = PPOBatch(filled.x, transitions.actions, filled.on_device("logprobs"), filled.on_device("values"),
+                                 advantages, returns, transitions.episode_start, filled.hidden)
                 stats = ppo_update(policy, optimizer, batch, ppo, ppo.clip_at(update / config.num_updates), generator,
                                    group)
                 synchronize(device)
@@ -547,12 +573,15 @@ def _train(config: TrainConfig, out: Path, resume: bool, progress: bool, hardwar
             reduce_s = group.take_reduce_seconds()
             # what every rank saw, on rank 0: finished episodes, the bonus, Ctrl-C (any rank's stops all)
             seen = group.gather({"finished": finished, "coverage_now": float(np.mean(info["coverage"])),
-                                 "bonus_raw_mean": raw_bonus.mean().item(), "stop": stop.requested})
+                                 "bonus_raw_mean": raw_bonus.mean().item(), "stop": stop.requested,
+                                 "steps": filled.num_steps})
+            tracker.forget(update)  # every rank is past this update's rollout
             finished = [episode for rank in seen for episode in rank["finished"]]
             stop_now = any(rank["stop"] for rank in seen)
 
-            global_step += per_update
-            bar.update(per_update)
+            collected = sum(rank["steps"] for rank in seen) * config.num_envs
+            global_step += collected
+            bar.update(collected)
             sps = (global_step - steps0) / (t_end - t0)
             row = {
                 "update": update + 1, "global_step": global_step, "sps": round(sps, 1),
@@ -562,7 +591,7 @@ def _train(config: TrainConfig, out: Path, resume: bool, progress: bool, hardwar
                 "episode_coverage_std": round(float(np.std([c for c, _ in finished])), 4) if finished else float("nan"),
                 "episode_explored_m2": round(float(np.mean([m for _, m in finished])), 3) if finished else float("nan"),
                 "coverage_now": round(float(np.mean([rank["coverage_now"] for rank in seen])), 4),
-                "extrinsic_reward_mean": round(storage.rewards.mean().item(), 6),  # 0 in reward-free runs
+                "extrinsic_reward_mean": round(filled.rewards.mean().item(), 6),  # 0 in reward-free runs
                 "bonus_raw_mean": round(float(np.mean([rank["bonus_raw_mean"] for rank in seen])), 6),
                 "bonus_turn_vs_forward": round(turn_vs_forward(raw_bonus, transitions.actions), 4),
                 "bonus_reward_mean": round((config.coef * scaled).mean().item(), 6),
@@ -573,6 +602,8 @@ def _train(config: TrainConfig, out: Path, resume: bool, progress: bool, hardwar
                 "time_ppo_s": round(t_update - t_ppo, 3), "time_bonus_update_s": round(t_end - t_update, 3),
                 "torch_threads": threads,
                 **({"ranks": config.ranks, "time_allreduce_s": round(reduce_s, 3)} if group.distributed else {}),
+                **({"steps_collected": collected, "ranks_preempted": sum(rank["steps"] < ppo.num_steps for rank in seen)}
+                   if tracker.enabled else {}),
             }
             if log is not None:
                 log.log(row)
