@@ -41,7 +41,8 @@ def collect(scene: str, rollouts: int, seed: int, max_steps: int = 20) -> list[T
     for _ in range(rollouts):
         rollout.collect(policy, storage, gen)
         tr = storage.transitions()
-        out.append(Transitions(**{f.name: getattr(tr, f.name).clone() for f in dataclasses.fields(tr)}))
+        out.append(dataclasses.replace(tr, **{f.name: getattr(tr, f.name).clone() for f in dataclasses.fields(tr)
+                                              if isinstance(getattr(tr, f.name), torch.Tensor)}))
     return out
 
 

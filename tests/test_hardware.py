@@ -230,7 +230,8 @@ def test_cuda_and_cpu_agree_in_fp32_on_the_policy_and_every_bonus(rollout):
     for name in [b for b in BONUSES if b != "none"]:
         spec = BonusSpec(4, RES, RES, A, N, seed=1)
         cpu = place(make_bonus(name, spec), torch.device("cpu")).compute(rollout)
-        moved = Transitions(**{f.name: getattr(rollout, f.name).to("cuda") if f.name not in ("poses", "next_poses")
+        moved = Transitions(**{f.name: getattr(rollout, f.name).to("cuda")
+                               if isinstance(getattr(rollout, f.name), torch.Tensor) and f.name not in ("poses", "next_poses")
                                else getattr(rollout, f.name) for f in dataclasses.fields(rollout)})
         gpu = place(make_bonus(name, spec), torch.device("cuda")).compute(moved).cpu()
         assert torch.allclose(gpu, cpu, rtol=1e-3, atol=1e-4 * cpu.abs().mean().item()), name
