@@ -463,3 +463,10 @@ def test_a_shipped_house_in_hm3d_layout_loads_with_the_same_objects(tmp_path):
     assert names == {original.instance_names[i] for i in np.unique(original.face_instance[labelled])}
     for a, b in zip(original.materials, copy.materials):  # ETC1S is lossy: close on average, not equal
         assert a.texture.shape == b.texture.shape and np.abs(a.texture.astype(int) - b.texture).mean() < 12
+
+
+def test_a_semantic_mesh_without_colours_is_refused_with_the_likely_cause():
+    from eme_nav.scene.hm3d import face_colours
+
+    with pytest.raises(SceneError, match="neither a texture nor vertex colours.*pip install alktx2"):
+        face_colours([trimesh.creation.box()], Path("x.semantic.glb"))

@@ -193,7 +193,8 @@ def face_colours(parts, path: Path) -> np.ndarray:
             out.append(np.asarray(visual.face_colors)[:, :3])
         else:
             raise SceneError(f"{path}: a mesh part has neither a texture nor vertex colours, so its objects cannot be "
-                             "read: remove the file to load the scene without semantics")
+                             "read (if a warning above says its KTX2 textures could not be decoded, that is why: "
+                             "`pip install alktx2`); remove the file to load the scene without semantics")
     return np.concatenate(out).astype(np.uint8)
 
 
