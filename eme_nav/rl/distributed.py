@@ -274,7 +274,10 @@ def join(device: torch.device, timeout_s: float = 300.0) -> Group:
                                "torchrun's --rdzv-endpoint / MASTER_ADDR:MASTER_PORT and that every node can reach it") from None
     # the store the group was built on (torchrun's agent store, or rank 0's for env:// launches): the
     # rollout tracker counts finished rollouts in it without a collective, as habitat's DD-PPO does
-    store = dist.PrefixStore("eme_nav/rollouts", dist.distributed_c10d._get_default_store())
+    try:
+        store = dist.PrefixStore("eme_nav/rollouts", dist.distributed_c10d._get_default_store())
+    except (AttributeError, RuntimeError):  # a torch without it: everything but --sync-frac still works
+        store = None
     return Group(rank, world, local_rank, device if backend == "nccl" else torch.device("cpu"), timeout_s, store=store)
 
 

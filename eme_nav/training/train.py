@@ -531,6 +531,9 @@ def _train(config: TrainConfig, out: Path, resume: bool, progress: bool, hardwar
     per_update = config.ranks * config.num_envs * ppo.num_steps
     # DD-PPO's preemption cuts a straggler's rollout after at least a quarter of it, on whole sequences, and
     # never below the steps that keep its minibatch count (and so the ranks' all-reduces) the same
+    if config.sync_frac > 0 and group.distributed and group.store is None:
+        raise DistributedError(f"rank {group.rank}: --sync-frac needs torch.distributed's rendezvous store, which this "
+                               f"torch {torch.__version__} does not expose; run without --sync-frac")
     tracker = RolloutTracker(group, config.sync_frac,
                              min_steps=max(math.ceil(0.25 * ppo.num_steps), minibatch_floor(ppo, config.num_envs, config.recurrent)),
                              granularity=ppo.sequence_length if config.recurrent else 1)
