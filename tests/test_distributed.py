@@ -260,7 +260,7 @@ def test_a_killed_rank_ends_the_run_on_every_rank_and_names_it(tmp_path, two_hou
 
 
 def _straggling_run(rank: int, world: int, port: int, scenes: str, out: str) -> None:
-    """One rank of a 2-rank run whose rank 1 steps its (real) environments 60 ms slower."""
+    """One rank of a 2-rank run whose rank 1 steps its (real) environments 100 ms slower."""
     os.environ.update(RANK=str(rank), WORLD_SIZE=str(world), LOCAL_RANK=str(rank), LOCAL_WORLD_SIZE=str(world),
                       MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
     if rank == 1:
@@ -269,7 +269,7 @@ def _straggling_run(rank: int, world: int, port: int, scenes: str, out: str) -> 
         step = ExploreVectorEnv.step
 
         def slow(self, actions):
-            time.sleep(0.06)
+            time.sleep(0.1)
             return step(self, actions)
 
         ExploreVectorEnv.step = slow
