@@ -53,15 +53,15 @@ def test_bench_distributed_runs_one_process_and_two_ranks_side_by_side():
     from eme_nav.jobs.bench_distributed import DistributedBenchConfig, bench_distributed
 
     config = DistributedBenchConfig(ranks=(1, 2), envs=2, threads=2, bonuses=("none",), updates=1, rounds=1,
-                                    scenes="scenes/train/train_000", resolution=36, rollout_steps=16, sync_fracs=(0.0, 0.5))
+                                    scenes="scenes/train/train_000", resolution=36, rollout_steps=16, sync_fracs=(0.5,))
     result = bench_distributed(config, progress=False)
     rows = {(r["ranks"], r["sync_frac"]): r for r in result["rows"]}
-    assert sorted(rows) == [(1, 0.0), (2, 0.0), (2, 0.5)]  # preemption only where there are ranks to preempt
+    assert sorted(rows) == [(1, 0.0), (2, 0.5)]  # preemption only where there are ranks to preempt
     assert rows[1, 0.0]["vs_one_process"] == 1.0 and rows[1, 0.0]["allreduce_s"] == 0.0  # one process reduces nothing
-    assert rows[2, 0.0]["envs_per_rank"] == 1 and rows[2, 0.0]["threads_per_rank"] == 1
-    assert rows[2, 0.0]["allreduce_s"] > 0 and 0 < rows[2, 0.0]["allreduce_share_of_update"] < 1
-    assert rows[1, 0.0]["steps_per_update"] == rows[2, 0.0]["steps_per_update"] == 32
-    assert 16 + 4 <= rows[2, 0.5]["steps_per_update"] <= 32  # one rank's 16 steps and at least a quarter of the other's
+    assert rows[2, 0.5]["envs_per_rank"] == 1 and rows[2, 0.5]["threads_per_rank"] == 1
+    assert rows[2, 0.5]["allreduce_s"] > 0 and 0 < rows[2, 0.5]["allreduce_share_of_update"] < 1
+    # 1 env x 16 steps per rank splits into PPO's 16 minibatches only whole: the floor forbids any cut
+    assert rows[1, 0.0]["steps_per_update"] == rows[2, 0.5]["steps_per_update"] == 32
     assert all(r["steps_per_s"] > 0 for r in rows.values()) and "2 x 1 (1) | 0.5 |" in result["table"]
 
 

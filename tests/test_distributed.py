@@ -48,11 +48,24 @@ def _collectives(rank: int, world: int, port: int, out: str) -> None:
     result = {"grad": used.grad.tolist(), "unused_grad": unused.grad is None, "mean": stats.mean.tolist(),
               "var": stats.var.tolist(), "count": stats.count, "gathered": group.gather(rank * 10),
               "broadcast": group.broadcast(f"from {rank}"), "sum": group.sum(float(rank + 1)).item()}
+    # DD-PPO's rollout tracker: rank 1 is done with update 0's rollout; what does rank 0 decide?
+    half, all_of_them = RolloutTracker(group, 0.5, min_steps=32), RolloutTracker(group, 1.0, min_steps=32)
+    sequences = RolloutTracker(group, 0.5, min_steps=20, granularity=32)  # the floor rounds up to a whole sequence
+    if rank == 1:
+        half.finished(0)
+    group.gather(None)  # a barrier
+    if rank == 0:
+        result["tracker"] = {"before_the_floor": half.should_stop(0, 31), "at_the_floor": half.should_stop(0, 32),
+                             "all_needed": all_of_them.should_stop(0, 100), "off_a_sequence": sequences.should_stop(0, 40),
+                             "on_a_sequence": sequences.should_stop(0, 64), "first_sequence": sequences.should_stop(0, 32),
+                             "next_update": half.should_stop(1, 64)}
+        half.forget(0)
+        result["tracker"]["forgotten"] = half.should_stop(0, 64)
     Path(out, f"rank{rank}.json").write_text(json.dumps(result))
     group.close()
 
 
-def test_collectives_on_two_gloo_processes(tmp_path):
+def test_collectives_and_the_rollout_tracker_on_two_gloo_processes(tmp_path):
     mp.spawn(_collectives, args=(2, _free_port(), str(tmp_path)), nprocs=2, join=True)
     ranks = [json.loads((tmp_path / f"rank{r}.json").read_text()) for r in range(2)]
     both = np.concatenate([np.random.default_rng(r).normal(r, 1.0 + r, size=(50 + 30 * r, 2)) for r in range(2)])
@@ -64,36 +77,9 @@ def test_collectives_on_two_gloo_processes(tmp_path):
         np.testing.assert_allclose(r["var"], alone.var, rtol=1e-9)
         assert r["count"] == pytest.approx(alone.count)
         assert r["gathered"] == [0, 10] and r["broadcast"] == "from 0" and r["sum"] == 3.0
-
-
-def _tracker(rank: int, world: int, port: int, out: str) -> None:
-    import torch.distributed as dist
-
-    os.environ.update(RANK=str(rank), WORLD_SIZE=str(world), LOCAL_RANK=str(rank), LOCAL_WORLD_SIZE=str(world),
-                      MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
-    group = join(torch.device("cpu"), timeout_s=60)
-    half, all_of_them = RolloutTracker(group, 0.5, min_steps=32), RolloutTracker(group, 1.0, min_steps=32)
-    sequences = RolloutTracker(group, 0.5, min_steps=20, granularity=32)  # the floor rounds up to a whole sequence
-    result = {}
-    if rank == 1:
-        half.finished(0)  # rank 1 is done with update 0's rollout
-    dist.barrier()
-    if rank == 0:
-        result = {"before_the_floor": half.should_stop(0, 31), "at_the_floor": half.should_stop(0, 32),
-                  "all_needed": all_of_them.should_stop(0, 100), "off_a_sequence": sequences.should_stop(0, 40),
-                  "on_a_sequence": sequences.should_stop(0, 64), "next_update": half.should_stop(1, 64),
-                  "first_sequence": sequences.should_stop(0, 32)}
-        half.forget(0)
-        result["forgotten"] = half.should_stop(0, 64)
-    Path(out, f"rank{rank}.json").write_text(json.dumps(result))
-    group.close()
-
-
-def test_the_rollout_tracker_preempts_once_enough_ranks_are_done(tmp_path):
-    mp.spawn(_tracker, args=(2, _free_port(), str(tmp_path)), nprocs=2, join=True)
-    seen = json.loads((tmp_path / "rank0.json").read_text())
-    assert seen == {"before_the_floor": False, "at_the_floor": True, "all_needed": False, "off_a_sequence": False,
-                    "on_a_sequence": True, "next_update": False, "first_sequence": True, "forgotten": False}
+    assert ranks[0]["tracker"] == {"before_the_floor": False, "at_the_floor": True, "all_needed": False,
+                                   "off_a_sequence": False, "on_a_sequence": True, "first_sequence": True,
+                                   "next_update": False, "forgotten": False}
     assert not RolloutTracker(Group(), 0.5).should_stop(0, 100)  # a single process never preempts
 
 
