@@ -189,7 +189,7 @@ class RolloutTracker:
     all-reduces paired."""
 
     def __init__(self, group: Group, sync_frac: float, min_steps: int = 1, granularity: int = 1):
-        self.group, self.sync_frac = group, sync_frac
+        self.group = group
         self.enabled = group.distributed and sync_frac > 0 and group.store is not None
         self.needed = sync_frac * group.world_size
         self.granularity = max(1, granularity)
@@ -198,11 +198,14 @@ class RolloutTracker:
     def _key(self, update: int) -> str:
         return f"done/{update}"
 
-    def _count(self, update: int, add: int) -> int:
+    def _store(self, call, *args):
         try:
-            return int(self.group.store.add(self._key(update), add))
+            return call(*args)
         except Exception as exc:  # the store's host is gone: the same end as a failed collective
             raise self.group._lost("rollout tracker", exc) from None
+
+    def _count(self, update: int, add: int) -> int:
+        return int(self._store(self.group.store.add, self._key(update), add))
 
     def should_stop(self, update: int, steps: int) -> bool:
         """After ``steps`` steps of update ``update``'s rollout: stop here (enough other ranks are done)?"""
@@ -218,10 +221,7 @@ class RolloutTracker:
     def forget(self, update: int) -> None:
         """Drop ``update``'s key (rank 0, once every rank is past its rollout: after a collective)."""
         if self.enabled and self.group.is_main:
-            try:
-                self.group.store.delete_key(self._key(update))
-            except Exception as exc:
-                raise self.group._lost("rollout tracker", exc) from None
+            self._store(self.group.store.delete_key, self._key(update))
 
 
 def launched_by_torchrun() -> bool:
