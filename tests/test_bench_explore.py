@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import json
-from dataclasses import replace
+import shutil
+import sys
+from dataclasses import asdict, replace
+from pathlib import Path
 
 import pytest
 
@@ -65,6 +68,28 @@ def test_the_summary_ranks_methods_on_a_seeds_by_houses_score_matrix(bench):
         else:  # one update: its one point is the final evaluation
             assert curve["updates"] == [1] and curve["steps"] == [32] and curve["iqm"] == [row["clean"]["iqm"]["value"]]
             assert (out / "runs" / method / "seed0" / "ckpt_u00001.pt").is_file()
+
+
+def test_a_running_benchmark_is_summarised_over_the_seeds_every_method_has_finished(bench, tmp_path):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    import interim_summary
+
+    out, summary = bench
+    running = tmp_path / "running"
+    shutil.copytree(out / "runs", running / "runs")  # a 2-seed benchmark whose seed 1 is still running
+    (running / "benchmark.json").write_text(json.dumps({**asdict(TINY), "seeds": 2}))
+    before = {p: p.stat().st_mtime_ns for p in running.rglob("*")}
+    interim = tmp_path / "interim"
+    assert interim_summary.main([str(running), "--out", str(interim)]) == 0
+    assert {p: p.stat().st_mtime_ns for p in running.rglob("*")} == before  # the running benchmark is not touched
+    written = json.loads((interim / "summary.json").read_text())
+    assert written.pop("interim") == {"finished_seeds": 1, "benchmark": str(running)}
+    assert written == json.loads(json.dumps(summary))  # the summary the finished 1-seed benchmark wrote
+    assert (interim / "summary.md").is_file() and (interim / "heldout_iqm.png").is_file()
+
+    assert interim_summary.main([str(running), "--out", str(running)]) == 2  # never into the benchmark's folder
+    (running / "runs" / "random" / "seed0" / "eval_noisy.json").unlink()
+    assert interim_summary.main([str(running), "--out", str(interim)]) == 1  # no seed finished for every method
 
 
 def test_curve_points_are_evenly_spaced_and_end_at_the_last_update():
