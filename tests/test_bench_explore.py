@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import shutil
 import sys
@@ -90,6 +91,27 @@ def test_a_running_benchmark_is_summarised_over_the_seeds_every_method_has_finis
     assert interim_summary.main([str(running), "--out", str(running)]) == 2  # never into the benchmark's folder
     (running / "runs" / "random" / "seed0" / "eval_noisy.json").unlink()
     assert interim_summary.main([str(running), "--out", str(interim)]) == 1  # no seed finished for every method
+
+
+def test_run_diagnostics_reads_each_runs_update_sizes_and_bonus_quantities(bench):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    import run_diagnostics
+
+    out, _ = bench
+    result = run_diagnostics.diagnose(out)
+    assert set(result) == set(BONUSES)  # reference agents do not train
+    row = next(iter(_rows_of(out / "runs" / "eme" / "seed0" / "metrics.csv")))  # one update: the first third only
+    step = float(row["grad_norm_policy"]) * min(1.0, 0.8 / float(row["grad_norm"]))
+    assert result["eme"]["effective policy step"]["first"]["mean"] == pytest.approx(step, abs=1e-4)
+    assert result["eme"]["factor > 1"]["first"]["mean"] == pytest.approx(float(row["bonus_scale_above_one"]), abs=1e-4)
+    assert "factor > 1" not in result["noveld"] and "turn / forward bonus" in result["noveld"]
+    table = run_diagnostics.markdown(result)
+    assert "| eme | 1 |" in table and "effective policy step" in table and "d_E drift" in table
+
+
+def _rows_of(path):
+    with path.open() as f:
+        return list(csv.DictReader(f))
 
 
 def test_curve_points_are_evenly_spaced_and_end_at_the_last_update():
