@@ -52,6 +52,7 @@ def plot_bars(values: dict[str, tuple[float, float]], out: str | Path, ylabel: s
     return save_figure(_dress(fig, ax, None, ylabel, title, grid="y", legend=False), out)
 
 
+LEGEND_INSIDE = 5  # legends with more entries go beside the axes
 Interval = tuple[float, float, float]  # a point estimate, the low and high ends of its interval
 
 
@@ -77,14 +78,18 @@ def plot_intervals(series: dict[str, dict[str, Interval]], out: str | Path, ylab
 def plot_interval_curves(curves: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]], out: str | Path,
                          xlabel: str, ylabel: str, title: str, flat: dict[str, Interval] | None = None) -> Path:
     """One line per label, ``(x, point, low, high)``, its interval shaded; ``flat`` labels (agents
-    that do not learn) are dashed horizontal lines with their interval as a band."""
+    that do not learn) are grey horizontal lines, each its own dash, with their interval as a band,
+    so they never share a colour with a learner however many curves there are."""
     fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=110, layout="tight")
+    colours = plt.cm.tab10.colors if len(curves) <= 10 else plt.cm.tab20.colors
     for k, (label, (xs, point, low, high)) in enumerate(curves.items()):
-        ax.plot(xs, point, marker="o", ms=3, lw=1.8, color=f"C{k}", label=label)
-        ax.fill_between(xs, low, high, color=f"C{k}", alpha=0.2, lw=0)
-    for k, (label, (point, low, high)) in enumerate((flat or {}).items(), len(curves)):
-        ax.axhline(point, color=f"C{k}", ls="--", lw=1.4, label=label)
-        ax.axhspan(low, high, color=f"C{k}", alpha=0.12, lw=0)
+        colour = colours[k % len(colours)]
+        ax.plot(xs, point, marker="o", ms=3, lw=1.8, color=colour, label=label)
+        ax.fill_between(xs, low, high, color=colour, alpha=0.15, lw=0)
+    for k, (label, (point, low, high)) in enumerate((flat or {}).items()):
+        grey = str(0.45 * (1 - k % 2))  # black, mid grey, black, ...
+        ax.axhline(point, color=grey, ls=("--", ":", "-.")[k % 3], lw=1.4, label=label)
+        ax.axhspan(low, high, color=grey, alpha=0.1, lw=0)
     return save_figure(_dress(fig, ax, xlabel, ylabel, title), out)
 
 
@@ -98,7 +103,12 @@ def _dress(fig: Figure, ax, xlabel: str | None, ylabel: str, title: str, grid: s
     ax.set_title(title)
     ax.grid(axis=grid, alpha=0.3)
     if legend:
-        ax.legend(handles=ax.get_legend_handles_labels()[0] + list(extra))
+        handles = ax.get_legend_handles_labels()[0] + list(extra)
+        if len(handles) > LEGEND_INSIDE:  # beside the axes, where it hides no data
+            fig.set_figwidth(fig.get_figwidth() + 1.8)
+            ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, fontsize="small")
+        else:
+            ax.legend(handles=handles)
     return fig
 
 
