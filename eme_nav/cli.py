@@ -203,7 +203,7 @@ def cmd_train(args) -> int:
                          resolution=args.resolution, semantic=args.semantic, recurrent=args.recurrent, reward=args.reward,
                          checkpoint_every=args.checkpoint_every, max_scale=args.max_scale, bonus_coef=args.bonus_coef,
                          bonus_options=dict(args.bonus_option), episode_steps=args.episode_steps, noisy_tv=args.noisy_tv,
-                         sync_frac=args.sync_frac, ppo=PPOConfig(num_steps=args.rollout_steps, lr=args.lr, entropy_coef=args.entropy_coef,
+                         sync_frac=args.sync_frac, normalize_bonus=not args.raw_bonus, ppo=PPOConfig(num_steps=args.rollout_steps, lr=args.lr, entropy_coef=args.entropy_coef,
                                        epochs=args.epochs, num_minibatches=args.minibatches, clip=args.clip))
     ckpt = train(config, args.out, resume=args.resume, progress=not args.quiet, hardware=_hardware(args),
                  overwrite=args.overwrite)
@@ -406,8 +406,8 @@ def cmd_bench_explore(args) -> int:
                                 rollout_steps=args.rollout_steps, recurrent=not args.feed_forward,
                                 train_noisy_tv=args.train_noisy_tv, reward=args.reward, eval_points=args.eval_points,
                                 curve_episodes=args.curve_episodes, extra_test_scenes=tuple(args.extra_test_scenes),
-                                bonus_coef=args.bonus_coef, bonus_options=dict(args.bonus_option),
-                                sps_rounds=args.sps_rounds, workers=args.workers)
+                                bonus_coef=args.bonus_coef, normalize_bonus=not args.raw_bonus,
+                                bonus_options=dict(args.bonus_option), sps_rounds=args.sps_rounds, workers=args.workers)
     run_benchmark(config, args.out, progress=not args.quiet, hardware=_hardware(args))
     out = Path(args.out)
     print((out / "summary.md").read_text())
@@ -584,6 +584,7 @@ def build_parser() -> argparse.ArgumentParser:
     reward.add_argument("--reward", dest="reward", choices=["none", "coverage"], help="coverage: new m² per step")
     tr.set_defaults(reward="none")
     tr.add_argument("--bonus-coef", type=float, default=None, help="weight of the normalised bonus (default 1 for every bonus)")
+    tr.add_argument("--raw-bonus", action="store_true", help=RAW_BONUS_HELP)
     tr.add_argument("--max-scale", type=float, default=30.0, help="EME's M")
     tr.add_argument("--bonus-option", type=_option, action="append", default=[], metavar="KEY=VALUE",
                     help="an EMEConfig setting for eme/eme-static/eme-ep, e.g. updates=64 or replay=8192 (repeatable)")
@@ -742,6 +743,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "reported apart from the test split; may be added to a finished benchmark")
     bx.add_argument("--bonus-coef", type=float, default=None,
                     help="every learned method's bonus coefficient (default 1 for all; an ablation of it)")
+    bx.add_argument("--raw-bonus", action="store_true", help=RAW_BONUS_HELP)
     bx.add_argument("--bonus-option", type=_option, action="append", default=[], metavar="KEY=VALUE",
                     help="an EMEConfig setting for eme/eme-static/eme-ep runs, e.g. updates=4 (repeatable)")
     bx.add_argument("--train-noisy-tv", action="store_true", help="train every method with the Noisy-TV screen on "
@@ -797,6 +799,8 @@ def check_outputs(args) -> None:
 
 
 # the flag that sets a config field, where its name differs (per command where commands differ)
+RAW_BONUS_HELP = ("add the bonus as the method computes it, times its coefficient, without dividing by the running "
+                  "std of its discounted return (the papers' setting; default: normalised, the same for every bonus)")
 _FLAG_OF_FIELD = {"resolution": "--resolution", "max_steps": "--steps", "total_steps": "--steps", "unit_scale": "--scale", "up_axis": "--up",
                   "width": "--resolution", "height": "--resolution", "hfov": "--hfov", "sensor_height": "--sensor-height",
                   "sync_frac": "--sync-frac"}

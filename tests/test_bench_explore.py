@@ -250,3 +250,5 @@ def test_ablation_settings_reach_the_training_runs():
     coef = ExploreBenchConfig(methods=("rnd", "random"), bonus_coef=0.1)
     assert coef.train_config("rnd", 0).coef == 0.1 and coef.train_config("none", 0).coef == 0.0
     assert ExploreBenchConfig(methods=("rnd",)).train_config("rnd", 0).coef == 1.0
+    assert ExploreBenchConfig(methods=("rnd",), normalize_bonus=False).train_config("rnd", 0).normalize_bonus is False
+    assert ExploreBenchConfig(methods=("rnd",)).train_config("rnd", 0).normalize_bonus

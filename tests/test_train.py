@@ -248,3 +248,15 @@ def test_eme_factor_compares_the_trained_houses_with_unseen_ones(tmp_path, capsy
     train(TrainConfig(bonus="rnd", total_steps=2 * 16, **TINY), rnd, progress=False)
     assert main(["eme-factor", str(rnd)]) != 0
     assert "needs a run of eme" in capsys.readouterr().err
+
+
+def test_raw_bonus_adds_the_bonus_as_computed_times_its_coefficient(tmp_path):
+    """--raw-bonus is the papers' setting: no normaliser between the bonus and the returns."""
+    common = ["train", "--bonus", "rnd", "--scenes", "scenes/train/train_000", "--steps", "64", "--envs", "2",
+              "--rollout-steps", "16", "--minibatches", "2", "--episode-steps", "24", "--bonus-coef", "0.5", "--quiet"]
+    assert main([*common, "--raw-bonus", "--out", str(tmp_path / "raw")]) == 0
+    assert main([*common, "--out", str(tmp_path / "normalised")]) == 0
+    for raw, normalised in zip(rows(tmp_path / "raw"), rows(tmp_path / "normalised")):
+        assert float(raw["bonus_reward_mean"]) == pytest.approx(0.5 * float(raw["bonus_raw_mean"]), rel=1e-3, abs=1e-6)
+        assert float(normalised["bonus_reward_mean"]) != pytest.approx(0.5 * float(normalised["bonus_raw_mean"]), rel=0.05)
+    assert json.loads((tmp_path / "raw" / "config.json").read_text())["normalize_bonus"] is False

@@ -27,4 +27,9 @@ $E bench explore --methods eme,noveld,random --seeds 3 $COMMON --feed-forward --
 $E bench explore --methods rnd,ride,e3b,random --seeds 3 $COMMON --bonus-coef 0.1 --out /work/main/runs/h2h/ablate_coef_0.1
 $E bench explore --methods icm,random --seeds 3 $COMMON --bonus-coef 0.005 --out /work/main/runs/h2h/ablate_coef_0.005
 $E bench explore --methods liberty,random --seeds 3 $COMMON --bonus-coef 0.05 --out /work/main/runs/h2h/ablate_coef_0.05
+# 5. the bonus normaliser's ablation row: EME and NovelD with the bonus added raw (coefficient 1, their Table 9
+#    value), on ee7988d plus bench explore's --raw-bonus flag only (branch h2h-raw, defaults unchanged); recreate with
+#    git -C /work/main worktree add /work/h2h-code-raw h2h-raw
+(cd /work/h2h-code-raw && PYTHONPATH=/work/h2h-code-raw /work/main/.venv/bin/python -m eme_nav.cli bench explore \
+    --methods eme,noveld,random --seeds 3 $COMMON --raw-bonus --out /work/main/runs/h2h/ablate_raw_bonus)
 echo done > /work/main/runs/h2h/DONE

@@ -79,6 +79,8 @@ class ExploreBenchConfig:
             reported apart from the test split. May grow between sessions.
         bonus_coef: every learned method's bonus coefficient (``None``: 1, the registry's one for
             all); an ablation of the coefficient runs its methods in a benchmark of their own.
+        normalize_bonus: divide every bonus by the running std of its discounted return (the
+            learner's default); ``False`` adds it raw, times its coefficient (the papers' setting).
         bonus_options: EME's settings (:class:`~eme_nav.bonus.eme.EMEConfig` fields) for its
             methods, e.g. ``{"updates": 4, "replay": 1024}`` (the metric as trained before issue 11).
         sps_rounds / sps_updates: the side-by-side speed measurement of every bonus (0 rounds
@@ -106,6 +108,7 @@ class ExploreBenchConfig:
     curve_episodes: int = 1
     extra_test_scenes: tuple[str, ...] = ()
     bonus_coef: float | None = None
+    normalize_bonus: bool = True
     bonus_options: dict = field(default_factory=dict)
     sps_rounds: int = 1
     sps_updates: int = 2
@@ -148,7 +151,7 @@ class ExploreBenchConfig:
         config = TrainConfig(scenes=self.train_scenes, data_root=self.data_root, bonus=method, total_steps=self.steps, num_envs=self.envs, seed=seed,
                              resolution=self.resolution, recurrent=self.recurrent, episode_steps=self.episode_steps,
                              noisy_tv=self.train_noisy_tv, reward=self.reward, ppo=ppo,
-                             bonus_coef=None if method == "none" else self.bonus_coef,
+                             bonus_coef=None if method == "none" else self.bonus_coef, normalize_bonus=self.normalize_bonus,
                              bonus_options=self.bonus_options if method in EME_METHODS else {})
         return replace(config, keep_checkpoints=curve_updates(config.num_updates, self.eval_points))
 
@@ -473,7 +476,8 @@ def summary_markdown(config: ExploreBenchConfig, summary: dict) -> str:
         f"Held-out coverage after {c.steps:,} {'reward-free ' if c.reward == 'none' else ''}training steps ({c.envs} envs, {c.resolution}x{c.resolution} RGB-D, "
         f"{'CNN + GRU' if c.recurrent else 'feed-forward CNN'} policy) "
         f"on `{c.train_scenes}`{' with the Noisy-TV screen on' if c.train_noisy_tv else ''}"
-        f"{' with the coverage reward' if c.reward == 'coverage' else ''}; "
+        f"{' with the coverage reward' if c.reward == 'coverage' else ''}"
+        f"{'' if c.normalize_bonus else ', the bonus added raw (no normaliser)'}; "
         f"evaluated on `{c.test_scenes}`, {c.episodes} episodes of {c.episode_steps} steps per scene, "
         f"{c.seeds} seeds (seed s trains with seed s and evaluates with eval seed s). "
         "Noisy-TV in view: the share of evaluation steps with the screen in sight.",
