@@ -583,7 +583,7 @@ def build_parser() -> argparse.ArgumentParser:
     reward.add_argument("--reward-free", dest="reward", action="store_const", const="none", help="no extrinsic reward (default)")
     reward.add_argument("--reward", dest="reward", choices=["none", "coverage"], help="coverage: new m² per step")
     tr.set_defaults(reward="none")
-    tr.add_argument("--bonus-coef", type=float, default=None, help="weight of the normalised bonus (default 1 for every bonus)")
+    tr.add_argument("--bonus-coef", type=float, default=None, help="weight of the bonus, normalised unless --raw-bonus (default 1 for every bonus)")
     tr.add_argument("--raw-bonus", action="store_true", help=RAW_BONUS_HELP)
     tr.add_argument("--max-scale", type=float, default=30.0, help="EME's M")
     tr.add_argument("--bonus-option", type=_option, action="append", default=[], metavar="KEY=VALUE",
@@ -798,9 +798,10 @@ def check_outputs(args) -> None:
         raise ConfigError(f"--rerun {rerun} is a folder: name the recording to write, e.g. {Path(rerun) / 'eval.rrd'}")
 
 
-# the flag that sets a config field, where its name differs (per command where commands differ)
 RAW_BONUS_HELP = ("add the bonus as the method computes it, times its coefficient, without dividing by the running "
-                  "std of its discounted return (the papers' setting; default: normalised, the same for every bonus)")
+                  "std of its discounted return (the EME paper's setting: it gives no normaliser; default: normalised, "
+                  "the same for every bonus)")
+# the flag that sets a config field, where its name differs (per command where commands differ)
 _FLAG_OF_FIELD = {"resolution": "--resolution", "max_steps": "--steps", "total_steps": "--steps", "unit_scale": "--scale", "up_axis": "--up",
                   "width": "--resolution", "height": "--resolution", "hfov": "--hfov", "sensor_height": "--sensor-height",
                   "sync_frac": "--sync-frac"}

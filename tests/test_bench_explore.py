@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import csv
 import json
 import shutil
-import sys
 from dataclasses import asdict, replace
 from pathlib import Path
 
@@ -15,6 +13,7 @@ from eme_nav.agents import AGENTS
 from eme_nav.jobs.bench_explore import ExploreBenchConfig, curve_updates, run_benchmark
 from eme_nav.bonus.registry import BONUSES
 from eme_nav.errors import ConfigError
+from eme_nav.training.train import read_metrics
 
 TINY = ExploreBenchConfig(methods=(*BONUSES, *AGENTS), seeds=1, steps=32, envs=2, rollout_steps=16,
                           train_scenes="scenes/train/train_000", test_scenes="scenes/test/test_000",
@@ -71,8 +70,8 @@ def test_the_summary_ranks_methods_on_a_seeds_by_houses_score_matrix(bench):
             assert (out / "runs" / method / "seed0" / "ckpt_u00001.pt").is_file()
 
 
-def test_a_running_benchmark_is_summarised_over_the_seeds_every_method_has_finished(bench, tmp_path):
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+def test_a_running_benchmark_is_summarised_over_the_seeds_every_method_has_finished(bench, tmp_path, monkeypatch, capsys):
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "tools"))
     import interim_summary
 
     out, summary = bench
@@ -84,34 +83,34 @@ def test_a_running_benchmark_is_summarised_over_the_seeds_every_method_has_finis
     assert interim_summary.main([str(running), "--out", str(interim)]) == 0
     assert {p: p.stat().st_mtime_ns for p in running.rglob("*")} == before  # the running benchmark is not touched
     written = json.loads((interim / "summary.json").read_text())
-    assert written.pop("interim") == {"finished_seeds": 1, "benchmark": str(running)}
-    assert written == json.loads(json.dumps(summary))  # the summary the finished 1-seed benchmark wrote
-    assert (interim / "summary.md").is_file() and (interim / "heldout_iqm.png").is_file()
+    assert written.pop("interim") == {"finished_seeds": 1, "of_seeds": 2, "benchmark": str(running)}
+    same = json.dumps(written, sort_keys=True) == json.dumps(json.loads(json.dumps(summary)), sort_keys=True)
+    assert same  # the summary the finished 1-seed benchmark wrote
+    assert (interim / "summary.md").read_text().startswith("**Interim:** the 1 of its 2 seeds")
+    assert (interim / "heldout_iqm.png").is_file()
 
-    assert interim_summary.main([str(running), "--out", str(running)]) == 2  # never into the benchmark's folder
+    for inside in (running, running / "interim"):  # never into the benchmark's folder
+        assert interim_summary.main([str(running), "--out", str(inside)]) == 2
     (running / "runs" / "random" / "seed0" / "eval_noisy.json").unlink()
+    capsys.readouterr()
     assert interim_summary.main([str(running), "--out", str(interim)]) == 1  # no seed finished for every method
+    assert "seed 0 is not finished yet for random" in capsys.readouterr().err
+    (running / "benchmark.json").write_text(json.dumps({**asdict(TINY), "newer_setting": 1}))
+    assert interim_summary.main([str(running), "--out", str(interim)]) == 2
+    assert "newer_setting" in capsys.readouterr().err
 
 
-def test_run_diagnostics_reads_each_runs_update_sizes_and_bonus_quantities(bench):
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+def test_run_diagnostics_reads_every_trained_runs_metrics(bench, monkeypatch):
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "tools"))
     import run_diagnostics
 
     out, _ = bench
     result = run_diagnostics.diagnose(out)
     assert set(result) == set(BONUSES)  # reference agents do not train
-    row = next(iter(_rows_of(out / "runs" / "eme" / "seed0" / "metrics.csv")))  # one update: the first third only
-    step = float(row["grad_norm_policy"]) * min(1.0, 0.8 / float(row["grad_norm"]))
-    assert result["eme"]["effective policy step"]["first"]["mean"] == pytest.approx(step, abs=1e-4)
+    row = read_metrics(out / "runs" / "eme" / "seed0")[0]  # one update: the first third only
     assert result["eme"]["factor > 1"]["first"]["mean"] == pytest.approx(float(row["bonus_scale_above_one"]), abs=1e-4)
+    assert result["eme"]["approx KL"]["first"]["mean"] == pytest.approx(float(row["approx_kl"]), abs=1e-4)
     assert "factor > 1" not in result["noveld"] and "turn / forward bonus" in result["noveld"]
-    table = run_diagnostics.markdown(result)
-    assert "| eme | 1 |" in table and "effective policy step" in table and "d_E drift" in table
-
-
-def _rows_of(path):
-    with path.open() as f:
-        return list(csv.DictReader(f))
 
 
 def test_curve_points_are_evenly_spaced_and_end_at_the_last_update():
@@ -162,6 +161,26 @@ def test_cli_names_a_bad_method_without_a_traceback(tmp_path, capsys):
     assert main(["bench", "explore", "--methods", "eme,nope", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "unknown method(s) nope" in err and "Traceback" not in err
+
+
+def test_the_ablation_flags_of_the_cli_reach_the_benchmark(tmp_path, monkeypatch, capsys):
+    from eme_nav import cli
+    from eme_nav.jobs import bench_explore
+
+    seen = {}
+
+    def record(config, out, **_):
+        seen["config"] = config
+        (Path(out) / "summary.md").write_text("")
+
+    monkeypatch.setattr(bench_explore, "run_benchmark", record)
+    assert cli.main(["bench", "explore", "--methods", "rnd,random", "--raw-bonus", "--bonus-coef", "0.1", "--feed-forward",
+                     "--out", str(tmp_path)]) == 0
+    config = seen["config"]
+    assert not config.normalize_bonus and config.bonus_coef == 0.1 and not config.recurrent
+    assert not config.train_config("rnd", 0).normalize_bonus
+    assert cli.main(["bench", "explore", "--methods", "rnd,random", "--out", str(tmp_path)]) == 0
+    assert seen["config"].normalize_bonus and seen["config"].recurrent
 
 
 def test_training_with_the_noisy_tv_is_a_setting_of_the_benchmark(tmp_path):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import json
 import os
 import re
@@ -22,7 +21,7 @@ import torch.multiprocessing as mp
 from eme_nav.errors import DistributedError
 from eme_nav.rl.distributed import Group, RolloutTracker, join, split_for_rank
 from eme_nav.rl.normalize import RunningMeanStd
-from eme_nav.training.train import TrainConfig, build_policy, load_checkpoint, parameter_digest, train
+from eme_nav.training.train import TrainConfig, build_policy, load_checkpoint, parameter_digest, read_metrics, train
 from eme_nav.bonus.registry import make_bonus
 from eme_nav.rl.config import PPOConfig
 
@@ -120,11 +119,7 @@ def _torchrun(args: list, nproc: int = 2) -> subprocess.Popen:
 
 
 def _rows(run: Path) -> list[dict]:
-    path = run / "metrics.csv"
-    if not path.exists():
-        return []
-    with path.open() as f:
-        return list(csv.DictReader(f))
+    return read_metrics(run) if (run / "metrics.csv").exists() else []
 
 
 def _wait_for_rows(proc: subprocess.Popen, run: Path, rows: int, limit: float = 300) -> None:

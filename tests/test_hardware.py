@@ -5,7 +5,6 @@ CUDA tests skip where torch sees no GPU; everything else runs on the CPU.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 from pathlib import Path
 
@@ -24,7 +23,7 @@ from eme_nav.rl.policy import ActorCritic
 from eme_nav.rl.ppo import PPOConfig
 from eme_nav.rl.storage import RolloutStorage, Transitions
 from eme_nav.sim.simulator import SimConfig
-from eme_nav.training.train import Rollout, TrainConfig, load_checkpoint, train
+from eme_nav.training.train import Rollout, TrainConfig, load_checkpoint, read_metrics, train
 
 RES, T, N, A = 64, 32, 4, 3
 CUDA = pytest.mark.skipif(not torch.cuda.is_available(), reason="torch sees no CUDA device on this machine")
@@ -160,7 +159,7 @@ def test_training_in_bf16_runs_end_to_end_and_records_its_settings(tmp_path):
     import math
 
     ckpt = train(TINY, tmp_path / "run", progress=False, hardware=Hardware(device="cpu", precision="bf16", torch_threads=1))
-    rows = _first_rows(tmp_path / "run" / "metrics.csv")
+    rows = read_metrics(tmp_path / "run" / "metrics.csv")
     assert len(rows) == 2 and all(math.isfinite(float(r[k])) for r in rows for k in ("policy_loss", "bonus_metric_loss"))
     hardware = json.loads((tmp_path / "run" / "config.json").read_text())["hardware"]
     assert hardware["precision"] == "bf16" and hardware["device"] == "cpu" and hardware["torch_threads"] == 1
@@ -171,16 +170,11 @@ def test_training_in_bf16_runs_end_to_end_and_records_its_settings(tmp_path):
 # ----------------------------------------------------------------------------- threads
 
 
-def _first_rows(path) -> list[dict]:
-    with path.open() as f:
-        return list(csv.DictReader(f))
-
-
 def test_the_same_seed_and_threads_give_identical_runs_and_another_thread_count_rounds_differently(tmp_path):
     runs = {}
     for name, threads in (("a", 1), ("b", 1), ("c", 2)):
         train(TINY, tmp_path / name, progress=False, hardware=Hardware(device="cpu", torch_threads=threads))
-        runs[name] = (_first_rows(tmp_path / name / "metrics.csv"), load_checkpoint(tmp_path / name / "ckpt.pt"))
+        runs[name] = (read_metrics(tmp_path / name / "metrics.csv"), load_checkpoint(tmp_path / name / "ckpt.pt"))
     keys = ["policy_loss", "value_loss", "approx_kl", "bonus_raw_mean", "bonus_metric_loss"]
     (rows_a, ckpt_a), (rows_b, ckpt_b), (rows_c, ckpt_c) = runs["a"], runs["b"], runs["c"]
     assert [[r[k] for k in keys] for r in rows_a] == [[r[k] for k in keys] for r in rows_b]

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import json
 import os
 import signal
@@ -18,14 +17,10 @@ from eme_nav.bonus.registry import BONUSES
 from eme_nav.cli import main
 from eme_nav.errors import ConfigError
 from eme_nav.rl.ppo import PPOConfig
-from eme_nav.training.train import TrainConfig, train
+from eme_nav.training.train import TrainConfig, read_metrics, train
 
 TINY = dict(scenes="scenes/train/train_000", num_envs=2, episode_steps=24, ppo=PPOConfig(num_steps=16, num_minibatches=2))
 
-
-def rows(run: Path) -> list[dict]:
-    with (run / "metrics.csv").open() as f:
-        return list(csv.DictReader(f))
 
 
 @pytest.mark.parametrize("bonus", BONUSES)
@@ -33,7 +28,7 @@ def test_every_bonus_trains_end_to_end(tmp_path, bonus):
     cfg = TrainConfig(bonus=bonus, total_steps=3 * 2 * 16, **TINY)
     ckpt = train(cfg, tmp_path, progress=False)
     assert ckpt.is_file() and (tmp_path / "config.json").is_file() and any((tmp_path / "tb").iterdir())
-    log = rows(tmp_path)
+    log = read_metrics(tmp_path)
     assert [int(r["update"]) for r in log] == [1, 2, 3]
     assert [int(r["global_step"]) for r in log] == [32, 64, 96]
     for key in ("sps", "approx_kl", "clipfrac", "explained_variance", "policy_loss", "value_loss", "entropy",
@@ -54,18 +49,18 @@ def test_killed_run_resumes_without_loss_or_duplication(tmp_path):
                             stderr=subprocess.PIPE)
     deadline = time.time() + 240
     while time.time() < deadline:  # kill it between checkpoints: 3 updates logged, 2 saved
-        if (run / "metrics.csv").exists() and len(rows(run)) >= 3:
+        if (run / "metrics.csv").exists() and len(read_metrics(run)) >= 3:
             break
         time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    logged = rows(run)
+    logged = read_metrics(run)
     saved = torch.load(run / "ckpt.pt", weights_only=False)
     assert len(logged) >= 3 and 2 <= saved["update"] <= len(logged)
     assert main(["train", "--bonus", "eme", "--scenes", "scenes/train/train_000", "--steps", str(8 * 2 * 16), "--envs", "2",
                  "--seed", "3", "--checkpoint-every", "2", "--quiet", "--out", str(run), "--resume",
                  "--rollout-steps", "16", "--episode-steps", "24"]) == 0
-    final = rows(run)
+    final = read_metrics(run)
     # EME's replay buffer D_tau came back from its file beside the checkpoint (2 envs x 16 steps a rollout)
     assert int(final[saved["update"]]["bonus_replay"]) == 32 * (saved["update"] + 1)
     assert not list(run.glob("bonus_bulky_u*.pt"))  # dropped once the run is complete
@@ -82,7 +77,7 @@ def test_kept_checkpoints_bonus_options_and_the_logged_diagnostics(tmp_path):
     train(cfg, tmp_path, progress=False)
     assert sorted(p.name for p in tmp_path.glob("ckpt_u*.pt")) == ["ckpt_u00001.pt", "ckpt_u00003.pt"]
     assert torch.load(tmp_path / "ckpt_u00003.pt", weights_only=True)["update"] == 3
-    log = rows(tmp_path)
+    log = read_metrics(tmp_path)
     assert [int(r["bonus_replay"]) for r in log] == [32, 64, 64, 64]  # capacity 64: two rollouts
     for key in ("grad_norm", "grad_clipped", "grad_norm_policy", "grad_norm_value", "bonus_turn_vs_forward",
                 "bonus_scale_above_one", "bonus_scale_mean", "bonus_scale_max", "bonus_d_E_drift", "bonus_kl",
@@ -108,12 +103,12 @@ def test_a_run_folder_is_never_overwritten_silently_and_a_run_can_be_extended(tm
     # extended by one update, with the data root named differently (a dataset may move between sessions)
     longer = TrainConfig(bonus="none", total_steps=3 * 2 * 16, data_root=str(tmp_path), **TINY)
     train(longer, tmp_path, resume=True, progress=False)
-    assert [int(r["update"]) for r in rows(tmp_path)] == [1, 2, 3]
+    assert [int(r["update"]) for r in read_metrics(tmp_path)] == [1, 2, 3]
     with pytest.raises(ConfigError, match="total_steps differ"):  # shrinking is not extending
         train(cfg, tmp_path, resume=True, progress=False)
     (tmp_path / "ckpt_u00001.pt").write_bytes(b"stale")
     train(cfg, tmp_path, progress=False, overwrite=True)
-    assert [int(r["update"]) for r in rows(tmp_path)] == [1, 2] and not (tmp_path / "ckpt_u00001.pt").exists()
+    assert [int(r["update"]) for r in read_metrics(tmp_path)] == [1, 2] and not (tmp_path / "ckpt_u00001.pt").exists()
     assert len(list((tmp_path / "tb").iterdir())) == 1  # the old run's TensorBoard file went with it
 
 
@@ -124,13 +119,13 @@ def test_ctrl_c_checkpoints_the_finished_update_and_prints_the_resume_command(tm
     proc = subprocess.Popen([sys.executable, "-m", "eme_nav", *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             text=True)
     deadline = time.time() + 240
-    while time.time() < deadline and not ((run / "metrics.csv").exists() and len(rows(run)) >= 2):
+    while time.time() < deadline and not ((run / "metrics.csv").exists() and len(read_metrics(run)) >= 2):
         time.sleep(0.05)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=240)
     assert proc.returncode == 130, err
     saved = torch.load(run / "ckpt.pt", weights_only=True)
-    assert saved["update"] == len(rows(run)) < 40  # the update in flight finished and was checkpointed
+    assert saved["update"] == len(read_metrics(run)) < 40  # the update in flight finished and was checkpointed
     assert "interrupted after update" in err and f"eme-nav {' '.join(args)} --resume" in err and "Traceback" not in err
 
 
@@ -205,10 +200,10 @@ def test_training_with_the_noisy_tv_and_evaluation_choosing_its_own_screen(tmp_p
 def test_training_at_128_pixels_with_the_coverage_reward_and_evaluating_at_that_size(tmp_path, capsys):
     cfg = TrainConfig(bonus="eme", total_steps=2 * 2 * 16, resolution=128, reward="coverage", **TINY)
     ckpt = train(cfg, tmp_path, progress=False)
-    log = rows(tmp_path)
+    log = read_metrics(tmp_path)
     assert all(float(r["extrinsic_reward_mean"]) > 0 for r in log)  # new m² seen: the coverage reward reaches PPO
     free = train(TrainConfig(bonus="none", total_steps=2 * 16, **TINY), tmp_path / "free", progress=False)
-    assert all(float(r["extrinsic_reward_mean"]) == 0 for r in rows(free.parent))
+    assert all(float(r["extrinsic_reward_mean"]) == 0 for r in read_metrics(free.parent))
     assert main(["eval", "--checkpoint", str(ckpt), "--scenes", "scenes/test/test_000", "--episodes", "1", "--steps", "10",
                  "--json", "--quiet"]) == 0
     assert json.loads(capsys.readouterr().out)["overall"]["coverage"]["mean"] > 0
@@ -256,7 +251,7 @@ def test_raw_bonus_adds_the_bonus_as_computed_times_its_coefficient(tmp_path):
               "--rollout-steps", "16", "--minibatches", "2", "--episode-steps", "24", "--bonus-coef", "0.5", "--quiet"]
     assert main([*common, "--raw-bonus", "--out", str(tmp_path / "raw")]) == 0
     assert main([*common, "--out", str(tmp_path / "normalised")]) == 0
-    for raw, normalised in zip(rows(tmp_path / "raw"), rows(tmp_path / "normalised")):
+    for raw, normalised in zip(read_metrics(tmp_path / "raw"), read_metrics(tmp_path / "normalised")):
         assert float(raw["bonus_reward_mean"]) == pytest.approx(0.5 * float(raw["bonus_raw_mean"]), rel=1e-3, abs=1e-6)
         assert float(normalised["bonus_reward_mean"]) != pytest.approx(0.5 * float(normalised["bonus_raw_mean"]), rel=0.05)
     assert json.loads((tmp_path / "raw" / "config.json").read_text())["normalize_bonus"] is False

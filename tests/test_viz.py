@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import cv2
+import matplotlib.colors
 import numpy as np
 import pytest
 from matplotlib import colormaps
@@ -19,7 +20,7 @@ from eme_nav.env.vector import ExploreVectorEnv
 from eme_nav.jobs.demo import VIEW_PIXELS, write_first_views
 from eme_nav.render.camera import CameraConfig
 from eme_nav.sim.simulator import SimConfig, World
-from eme_nav.viz.plots import curves_figure, plot_bars, plot_curves, save_figure
+from eme_nav.viz.plots import curves_figure, interval_curves_figure, plot_bars, plot_curves, save_figure
 from eme_nav.viz.topdown import _PATH, colorize_ids, map_figure, topdown_image
 from eme_nav.viz.views import LEGEND_ROWS, MIN_SIDE, depth_figure, semantic_figure
 
@@ -249,3 +250,21 @@ def test_coverage_plot_says_what_its_band_is(tmp_path):
     assert_drawn(crop(png, boxes["legend0"]), "the legend")
     single = curves_figure({"random": runs[0]}, "step", "coverage ratio", "coverage")
     assert [t.get_text() for t in single.axes[0].get_legend().get_texts()] == ["random"]  # no band, no entry
+
+
+def test_many_learning_curves_keep_their_legend_beside_the_axes_and_greys_for_the_references(tmp_path):
+    xs = np.array([1.0, 2.0, 3.0])
+    learners = {f"method{k}": (xs, xs * 0.1 + k * 0.01, xs * 0.1, xs * 0.1 + 0.05) for k in range(11)}
+    fig = interval_curves_figure(learners, "steps", "coverage", "held-out coverage",
+                                 flat={"random": (0.3, 0.28, 0.32), "frontier": (0.9, 0.89, 0.91)})
+    ax = fig.axes[0]
+    renderer = FigureCanvasAgg(fig).get_renderer()
+    legend, axes = ax.get_legend().get_window_extent(renderer), ax.get_window_extent(renderer)
+    assert legend.x0 >= axes.x1  # beside the axes, over no data
+    assert [t.get_text() for t in ax.get_legend().get_texts()] == [*learners, "random", "frontier"]
+    lines = {line.get_label(): matplotlib.colors.to_rgb(line.get_color()) for line in ax.get_lines()}
+    greys = {label for label, (r, g, b) in lines.items() if r == g == b}
+    assert greys == {"random", "frontier"}  # no learner is drawn in a reference's grey
+    assert len({lines[m] for m in learners}) == len(learners)  # and no two learners share a colour
+    png, boxes = saved(fig, tmp_path / "curves.png")
+    assert_drawn(crop(png, boxes["legend0"]), "the legend")

@@ -11,13 +11,13 @@
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from eme_nav.training.train import read_metrics
 from eme_nav.viz.plots import plot_bars, plot_curves
 
 
@@ -34,8 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.run:
         curves, xs = {}, {}
         for label, run in _pairs(args.run):
-            with (run / "metrics.csv").open() as f:
-                rows = [r for r in csv.DictReader(f) if r["episode_coverage"] not in ("", "nan")]
+            rows = [r for r in read_metrics(run) if r["episode_coverage"] not in ("", "nan")]
             curves[label] = np.array([[float(r["episode_coverage"]) for r in rows]])
             xs[label] = np.array([int(r["global_step"]) for r in rows])
         print(plot_curves(curves, args.out / "training.png", "environment steps", "coverage of finished episodes",

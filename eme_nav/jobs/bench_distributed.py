@@ -10,7 +10,6 @@ running statistics) over its update.
 
 from __future__ import annotations
 
-import csv
 import subprocess
 import sys
 import tempfile
@@ -20,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from eme_nav.errors import ConfigError, EmeNavError
+from eme_nav.training.train import read_metrics
 
 PHASES = ("time_rollout_s", "time_bonus_compute_s", "time_ppo_s", "time_bonus_update_s")
 LEARNING = ("time_bonus_compute_s", "time_ppo_s", "time_bonus_update_s")
@@ -85,8 +85,7 @@ def _measure(config: DistributedBenchConfig, bonus: str, ranks: int, sync_frac: 
     done = subprocess.run(_command(config, bonus, ranks, out, sync_frac), capture_output=True, text=True)
     if done.returncode != 0:
         raise EmeNavError(f"bench distributed: the {ranks}-rank {bonus} run failed:\n{done.stderr[-2000:]}")
-    with (out / "metrics.csv").open() as f:
-        rows = list(csv.DictReader(f))[1:]  # the first update loads scenes and warms up
+    rows = read_metrics(out)[1:]  # the first update loads scenes and warms up
     seconds = np.array([sum(float(r[k]) for k in PHASES) for r in rows])
     learning = np.array([sum(float(r[k]) for k in LEARNING) for r in rows])
     reduce = np.array([float(r.get("time_allreduce_s") or 0.0) for r in rows])

@@ -18,12 +18,11 @@ parallel processes.
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from multiprocessing import get_context
 from pathlib import Path
 
@@ -38,7 +37,7 @@ from eme_nav.jobs.statistics import (CONFIDENCE, REPLICATES, SEED, Statistic, im
 from eme_nav.rl.hardware import Hardware, available_cores
 from eme_nav.rl.ppo import PPOConfig
 from eme_nav.training.evaluate import PolicyAgent, evaluate
-from eme_nav.training.train import CHECKPOINT, TrainConfig, kept_checkpoint, train, write_json_atomic
+from eme_nav.training.train import CHECKPOINT, TrainConfig, kept_checkpoint, read_metrics, train, write_json_atomic
 from eme_nav.viz.plots import plot_bars, plot_curves, plot_interval_curves, plot_intervals
 
 DEFAULT_METHODS = ("eme", "eme-static", "eme-ep", "icm", "rnd", "ride", "noveld", "e3b", "liberty", "random", "frontier")
@@ -80,7 +79,7 @@ class ExploreBenchConfig:
         bonus_coef: every learned method's bonus coefficient (``None``: 1, the registry's one for
             all); an ablation of the coefficient runs its methods in a benchmark of their own.
         normalize_bonus: divide every bonus by the running std of its discounted return (the
-            learner's default); ``False`` adds it raw, times its coefficient (the papers' setting).
+            learner's default); ``False`` adds it raw, times its coefficient (the EME paper's setting: it gives no normaliser).
         bonus_options: EME's settings (:class:`~eme_nav.bonus.eme.EMEConfig` fields) for its
             methods, e.g. ``{"updates": 4, "replay": 1024}`` (the metric as trained before issue 11).
         sps_rounds / sps_updates: the side-by-side speed measurement of every bonus (0 rounds
@@ -176,7 +175,7 @@ def run_benchmark(config: ExploreBenchConfig, out: str | Path, progress: bool = 
     out.mkdir(parents=True, exist_ok=True)
     _check_same_config(config, out / "benchmark.json")
     # seed-major: a partly finished benchmark already has whole seeds of every method
-    jobs = [(m, s) for s in range(config.seeds) for m in config.methods if not _job_done(config, out, m, s)]
+    jobs = [(m, s) for s in range(config.seeds) for m in config.methods if not job_done(config, out, m, s)]
     if config.sps_rounds and not (out / "sps.json").exists():
         _measure_sps(config, out, hardware)  # alone, before the parallel jobs, so the speeds are not disturbed
     bar = tqdm(total=len(jobs), unit="job", desc="bench explore", disable=not progress)
@@ -194,10 +193,41 @@ def run_benchmark(config: ExploreBenchConfig, out: str | Path, progress: bool = 
                 bar.update()
     bar.close()
     summary = summarize(config, out)
+    write_summary(config, summary, out)
+    return summary
+
+
+def write_summary(config: ExploreBenchConfig, summary: dict, out: Path) -> None:
+    """``summary.json``, ``summary.md`` and the plots, into ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(summary, out / "summary.json")
     _write_atomic(out / "summary.md", summary_markdown(config, summary))
     _plots(config, summary, out)
-    return summary
+
+
+def _saved_settings(path: Path) -> dict:
+    """benchmark.json's settings; a setting added since it was written had the value the benchmark then ran with."""
+    return {**asdict(ExploreBenchConfig()), **BEFORE_SETTING, **json.loads(path.read_text())}
+
+
+def saved_config(out: str | Path) -> ExploreBenchConfig:
+    """The settings a benchmark folder was run with, from its ``benchmark.json``."""
+    path = Path(out) / "benchmark.json"
+    saved = _saved_settings(path)
+    unknown = sorted(set(saved) - {f.name for f in fields(ExploreBenchConfig)})
+    if unknown:
+        raise ConfigError(f"{path} has settings this version of eme-nav does not know ({', '.join(unknown)}): "
+                          "read it with the version that wrote it")
+    return ExploreBenchConfig(**{**saved, "methods": tuple(saved["methods"]),
+                                 "extra_test_scenes": tuple(saved["extra_test_scenes"])})
+
+
+def finished_seeds(config: ExploreBenchConfig, out: Path) -> int:
+    """The largest n such that seeds 0..n-1 of every method have all their files (jobs run seed-major)."""
+    n = 0
+    while n < config.seeds and all(job_done(config, out, m, n) for m in config.methods):
+        n += 1
+    return n
 
 
 def _check_same_config(config: ExploreBenchConfig, path: Path) -> None:
@@ -205,12 +235,10 @@ def _check_same_config(config: ExploreBenchConfig, path: Path) -> None:
     data["methods"] = list(config.methods)
     data["extra_test_scenes"] = list(config.extra_test_scenes)
     if path.exists():
-        saved = json.loads(path.read_text())
+        saved = _saved_settings(path)
         # may change between sessions (added extra scenes are evaluated, the rest is kept)
         keep = ("methods", "seeds", "workers", "extra", "sps_rounds", "sps_updates", "extra_test_scenes")
-        # a setting added since the file was written had the value the benchmark then ran with
-        defaults = {**asdict(ExploreBenchConfig()), **BEFORE_SETTING}
-        differs = [k for k in data if k not in keep and saved.get(k, defaults[k]) != data[k]]
+        differs = [k for k in data if k not in keep and saved[k] != data[k]]
         if differs:
             raise ConfigError(f"{path} was written with different {', '.join(differs)}; "
                               "resume with the same settings or use a new --out")
@@ -238,7 +266,8 @@ def _job_outputs(config: ExploreBenchConfig, out: Path, method: str, seed: int) 
     return paths
 
 
-def _job_done(config: ExploreBenchConfig, out: Path, method: str, seed: int) -> bool:
+def job_done(config: ExploreBenchConfig, out: Path, method: str, seed: int) -> bool:
+    """Whether one method's seed has written every file of its job."""
     return all(p.exists() for p in _job_outputs(config, out, method, seed))
 
 
@@ -253,7 +282,7 @@ def _run_job(config: ExploreBenchConfig, out: Path, method: str, seed: int, hard
         if not (d / "train.json").exists():
             started = (d / CHECKPOINT).exists()  # else a run killed before its first checkpoint: start it again
             ckpt = train(cfg, d, resume=started, overwrite=not started, progress=False, hardware=hardware)
-            rows = _rows(d / "metrics.csv")
+            rows = read_metrics(d)
             write_json_atomic({"global_step": int(rows[-1]["global_step"]), "sps": _run_sps(rows), "coef": cfg.coef,
                                "checkpoint": ckpt.name, "hardware": hardware.describe()}, d / "train.json")
         agent, env_config = PolicyAgent(d / CHECKPOINT, hardware), cfg.env_config()
@@ -291,11 +320,6 @@ def _curve_points(config: ExploreBenchConfig, run: Path, cfg: TrainConfig, hardw
         write_json_atomic({"update": update, "global_step": update * cfg.num_envs * cfg.ppo.num_steps,
                            "episodes_per_scene": result["episodes_per_scene"], "overall": result["overall"],
                            "per_scene": result["per_scene"]}, path)
-
-
-def _rows(path: Path) -> list[dict]:
-    with path.open() as f:
-        return list(csv.DictReader(f))
 
 
 def _run_sps(rows: list[dict]) -> float:
@@ -391,7 +415,7 @@ def summarize(config: ExploreBenchConfig, out: Path) -> dict:
             if m in sps:
                 row["sps"] = sps[m]
                 row["cost_vs_ppo"] = round(sps["none"] / sps[m], 3) if "none" in sps else None
-            logs = [_rows(_job_dir(out, m, s) / "metrics.csv") for s in seeds]
+            logs = [read_metrics(_job_dir(out, m, s)) for s in seeds]
             row["curve"] = _training_curve(logs)
             row["update_size"] = _update_size(logs)
         methods[m] = row
@@ -472,7 +496,9 @@ def summary_markdown(config: ExploreBenchConfig, summary: dict) -> str:
     """The tables people read: test split clean and Noisy-TV, the held-out curve, the extra scenes."""
     c = config
     stats = summary["statistics"]
-    lines = [
+    interim = summary.get("interim")  # tools/interim_summary.py: a benchmark still running
+    lines = ([f"**Interim:** the {interim['finished_seeds']} of its {interim['of_seeds']} seeds that every method "
+              "has finished; the benchmark is still running.", ""] if interim else []) + [
         f"Held-out coverage after {c.steps:,} {'reward-free ' if c.reward == 'none' else ''}training steps ({c.envs} envs, {c.resolution}x{c.resolution} RGB-D, "
         f"{'CNN + GRU' if c.recurrent else 'feed-forward CNN'} policy) "
         f"on `{c.train_scenes}`{' with the Noisy-TV screen on' if c.train_noisy_tv else ''}"

@@ -8,7 +8,6 @@ processes can run beside the measurement, to see a thread policy under load as w
 
 from __future__ import annotations
 
-import csv
 import multiprocessing
 import tempfile
 import time
@@ -21,7 +20,7 @@ import torch
 from eme_nav.env.vector import ExploreVectorEnv
 from eme_nav.rl.hardware import Hardware, available_cores
 from eme_nav.rl.storage import channels_last_zeros
-from eme_nav.training.train import TrainConfig, build_policy, train
+from eme_nav.training.train import TrainConfig, build_policy, read_metrics, train
 
 PHASES = {  # metrics column -> name in the report
     "time_rollout_env_s": "rollout_env", "time_rollout_policy_s": "rollout_policy",
@@ -102,8 +101,7 @@ def bench_train(scenes: str = "train", envs: int = 8, resolution: int = 64, upda
                 with tempfile.TemporaryDirectory() as tmp:
                     cfg = replace(config, bonus=variant.bonus, total_steps=(updates + 1) * per_update)
                     train(cfg, tmp, progress=False, hardware=variant.hardware)
-                    with (Path(tmp) / "metrics.csv").open() as f:
-                        rows = list(csv.DictReader(f))[1:]  # the first update warms up
+                    rows = read_metrics(tmp)[1:]  # the first update warms up
                 for row in rows:
                     for column, phase in PHASES.items():
                         phase_seconds[name][phase] += float(row[column])

@@ -6,7 +6,6 @@ the trained agent against the random one, and top-down maps of their episodes.
 
 from __future__ import annotations
 
-import csv
 import shutil
 from dataclasses import replace
 from pathlib import Path
@@ -19,7 +18,7 @@ from eme_nav.rl.hardware import Hardware
 from eme_nav.errors import ConfigError
 from eme_nav.scene.catalog import list_scenes
 from eme_nav.training.evaluate import PolicyAgent, evaluate
-from eme_nav.training.train import TrainConfig, train, write_json_atomic
+from eme_nav.training.train import TrainConfig, read_metrics, train, write_json_atomic
 from eme_nav.viz.plots import plot_curves, plot_interval_curves, save_figure
 from eme_nav.viz.topdown import write_png
 from eme_nav.viz.views import depth_figure, semantic_figure
@@ -50,9 +49,7 @@ def run_demo(out: Path, train_steps: int = 16_384, episodes: int = 2, seed: int 
               "random": np.array([e["curve"] for e in rand["episodes"]])}
     plot_curves(curves, out / "coverage.png", "step", "coverage ratio", f"coverage on unseen {test_scene.parent.name}",
                 runs="episodes")
-    with (out / "run" / "metrics.csv").open() as f:
-        rows = list(csv.DictReader(f))
-    ended = [r for r in rows if r["episode_coverage"] not in ("", "nan")]  # updates in which episodes finished
+    ended = [r for r in read_metrics(out / "run") if r["episode_coverage"] not in ("", "nan")]  # updates in which episodes finished
     if ended:
         steps = np.array([int(r["global_step"]) for r in ended])
         mean = np.array([float(r["episode_coverage"]) for r in ended])

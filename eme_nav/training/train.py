@@ -230,6 +230,13 @@ def write_json_atomic(data, path: Path) -> None:
     os.replace(tmp, path)
 
 
+def read_metrics(run: str | Path) -> list[dict]:
+    """A run's ``metrics.csv`` (``run`` is its folder or the file), one dict of strings per update."""
+    path = Path(run)
+    with (path / "metrics.csv" if path.is_dir() else path).open() as f:
+        return list(csv.DictReader(f))
+
+
 class MetricsLog:
     """``metrics.csv`` plus TensorBoard; on resume, rows after the checkpoint are dropped."""
 
@@ -239,8 +246,7 @@ class MetricsLog:
         self.path = out / "metrics.csv"
         self.rows: list[dict] = []
         if resume_update is not None and self.path.exists():
-            with self.path.open() as f:
-                self.rows = [r for r in csv.DictReader(f) if int(r["update"]) <= resume_update]
+            self.rows = [r for r in read_metrics(self.path) if int(r["update"]) <= resume_update]
         self._rewrite()
         purge = int(self.rows[-1]["global_step"]) + 1 if self.rows else None
         self.tb = SummaryWriter(str(out / "tb"), purge_step=purge)

@@ -77,20 +77,33 @@ def plot_intervals(series: dict[str, dict[str, Interval]], out: str | Path, ylab
 
 def plot_interval_curves(curves: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]], out: str | Path,
                          xlabel: str, ylabel: str, title: str, flat: dict[str, Interval] | None = None) -> Path:
+    """``interval_curves_figure`` as a PNG."""
+    return save_figure(interval_curves_figure(curves, xlabel, ylabel, title, flat), out)
+
+
+def interval_curves_figure(curves: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]], xlabel: str,
+                           ylabel: str, title: str, flat: dict[str, Interval] | None = None) -> Figure:
     """One line per label, ``(x, point, low, high)``, its interval shaded; ``flat`` labels (agents
-    that do not learn) are grey horizontal lines, each its own dash, with their interval as a band,
-    so they never share a colour with a learner however many curves there are."""
+    that do not learn) are black or grey horizontal lines, each its own dash, with their interval as
+    a band; the learners' colours leave the greys out, so no learner is drawn like a reference."""
     fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=110, layout="tight")
-    colours = plt.cm.tab10.colors if len(curves) <= 10 else plt.cm.tab20.colors
+    colours = _colours(len(curves))
     for k, (label, (xs, point, low, high)) in enumerate(curves.items()):
         colour = colours[k % len(colours)]
         ax.plot(xs, point, marker="o", ms=3, lw=1.8, color=colour, label=label)
         ax.fill_between(xs, low, high, color=colour, alpha=0.15, lw=0)
     for k, (label, (point, low, high)) in enumerate((flat or {}).items()):
-        grey = str(0.45 * (1 - k % 2))  # black, mid grey, black, ...
+        grey = str(0.45 * (k % 2))  # black, mid grey, black, ...
         ax.axhline(point, color=grey, ls=("--", ":", "-.")[k % 3], lw=1.4, label=label)
         ax.axhspan(low, high, color=grey, alpha=0.1, lw=0)
-    return save_figure(_dress(fig, ax, xlabel, ylabel, title), out)
+    return _dress(fig, ax, xlabel, ylabel, title)
+
+
+def _colours(n: int) -> list[tuple]:
+    """Distinct colours without tab10's / tab20's greys (kept for reference agents)."""
+    greys = (7,) if n <= 9 else (14, 15)
+    palette = plt.cm.tab10.colors if n <= 9 else plt.cm.tab20.colors
+    return [c for k, c in enumerate(palette) if k not in greys]
 
 
 def _dress(fig: Figure, ax, xlabel: str | None, ylabel: str, title: str, grid: str = "both", legend: bool = True,
