@@ -13,12 +13,8 @@ ALL=eme,eme-static,eme-ep,icm,rnd,ride,noveld,e3b,liberty,random,frontier
 COMMON="--steps 51200 --workers 2 --sps-rounds 0 --quiet"
 # 1. the head-to-head, reward-free, 5 seeds, clean training; every method also on the two real scans
 $E bench explore --methods $ALL --seeds 5 $COMMON --extra-test-scenes $SHARED --out /work/main/runs/h2h/clean
-# 2. the same, trained with the Noisy-TV screen in every training house
-$E bench explore --methods $ALL --seeds 5 $COMMON --train-noisy-tv --out /work/main/runs/h2h/tv
-# 3. four times the budget, with held-out curves
-$E bench explore --methods eme,eme-static,eme-ep,noveld,e3b,random --seeds 3 --steps 204800 --workers 2 \
-    --sps-rounds 0 --quiet --eval-points 6 --extra-test-scenes $SHARED --out /work/main/runs/h2h/long
-# 4. ablation rows, 3 seeds each: EME's metric trained as before issue 11 (4 steps, the latest rollout
+# (ordered by what each tells per hour of the 2 cores: the ablations before the long runs, the Noisy-TV training last)
+# 2. ablation rows, 3 seeds each: EME's metric trained as before issue 11 (4 steps, the latest rollout
 #    only); EME with the feed-forward policy; the baselines at their Table 9 coefficients
 $E bench explore --methods eme,random --seeds 3 $COMMON --bonus-option updates=4 --bonus-option replay=1024 \
     --out /work/main/runs/h2h/ablate_metric
@@ -27,9 +23,14 @@ $E bench explore --methods eme,noveld,random --seeds 3 $COMMON --feed-forward --
 $E bench explore --methods rnd,ride,e3b,random --seeds 3 $COMMON --bonus-coef 0.1 --out /work/main/runs/h2h/ablate_coef_0.1
 $E bench explore --methods icm,random --seeds 3 $COMMON --bonus-coef 0.005 --out /work/main/runs/h2h/ablate_coef_0.005
 $E bench explore --methods liberty,random --seeds 3 $COMMON --bonus-coef 0.05 --out /work/main/runs/h2h/ablate_coef_0.05
-# 5. the bonus normaliser's ablation row: EME and NovelD with the bonus added raw (coefficient 1, their Table 9
+# 3. the bonus normaliser's ablation row: EME and NovelD with the bonus added raw (coefficient 1, their Table 9
 #    value), on ee7988d plus bench explore's --raw-bonus flag only (branch h2h-raw, defaults unchanged); recreate with
 #    git -C /work/main worktree add /work/h2h-code-raw h2h-raw
 (cd /work/h2h-code-raw && PYTHONPATH=/work/h2h-code-raw /work/main/.venv/bin/python -m eme_nav.cli bench explore \
     --methods eme,noveld,random --seeds 3 $COMMON --raw-bonus --out /work/main/runs/h2h/ablate_raw_bonus)
+# 4. four times the budget, with held-out curves
+$E bench explore --methods eme,eme-static,eme-ep,noveld,e3b,random --seeds 3 --steps 204800 --workers 2 \
+    --sps-rounds 0 --quiet --eval-points 6 --extra-test-scenes $SHARED --out /work/main/runs/h2h/long
+# 5. the head-to-head trained with the Noisy-TV screen in every training house
+$E bench explore --methods $ALL --seeds 5 $COMMON --train-noisy-tv --out /work/main/runs/h2h/tv
 echo done > /work/main/runs/h2h/DONE
