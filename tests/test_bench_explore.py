@@ -20,10 +20,14 @@ TINY = ExploreBenchConfig(methods=(*BONUSES, *AGENTS), seeds=1, steps=32, envs=2
                           episodes=1, episode_steps=16, sps_rounds=0)
 
 
+ON_TWO_WORKERS = replace(TINY, workers=2)
+
+
 @pytest.fixture(scope="module")
 def bench(tmp_path_factory):
+    """Every method once, on 2 worker processes as the documented benchmarks run (a job per process)."""
     out = tmp_path_factory.mktemp("bench")
-    return out, run_benchmark(TINY, out, progress=False)
+    return out, run_benchmark(ON_TWO_WORKERS, out, progress=False)
 
 
 def test_every_method_trains_and_evaluates_clean_and_noisy(bench):
@@ -77,7 +81,7 @@ def test_a_running_benchmark_is_summarised_over_the_seeds_every_method_has_finis
     out, summary = bench
     running = tmp_path / "running"
     shutil.copytree(out / "runs", running / "runs")  # a 2-seed benchmark whose seed 1 is still running
-    (running / "benchmark.json").write_text(json.dumps({**asdict(TINY), "seeds": 2}))
+    (running / "benchmark.json").write_text(json.dumps({**asdict(ON_TWO_WORKERS), "seeds": 2}))
     before = {p: p.stat().st_mtime_ns for p in running.rglob("*")}
     interim = tmp_path / "interim"
     assert interim_summary.main([str(running), "--out", str(interim)]) == 0
