@@ -49,7 +49,8 @@ def run_demo(out: Path, train_steps: int = 16_384, episodes: int = 2, seed: int 
               "random": np.array([e["curve"] for e in rand["episodes"]])}
     plot_curves(curves, out / "coverage.png", "step", "coverage ratio", f"coverage on unseen {test_scene.parent.name}",
                 runs="episodes")
-    ended = [r for r in read_metrics(out / "run") if r["episode_coverage"] not in ("", "nan")]  # updates in which episodes finished
+    rows = read_metrics(out / "run")
+    ended = [r for r in rows if r["episode_coverage"] not in ("", "nan")]  # updates in which episodes finished
     if ended:
         steps = np.array([int(r["global_step"]) for r in ended])
         mean = np.array([float(r["episode_coverage"]) for r in ended])
