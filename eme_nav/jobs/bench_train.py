@@ -12,7 +12,6 @@ import multiprocessing
 import tempfile
 import time
 from dataclasses import dataclass, replace
-from pathlib import Path
 
 import numpy as np
 import torch
