@@ -117,6 +117,37 @@ def test_run_diagnostics_reads_every_trained_runs_metrics(bench, monkeypatch):
     assert "factor > 1" not in result["noveld"] and "turn / forward bonus" in result["noveld"]
 
 
+def test_ablation_rows_compare_each_ablated_method_with_the_reference_on_the_same_seeds(bench, tmp_path, monkeypatch,
+                                                                                        capsys):
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "tools"))
+    import ablation_table
+
+    out, summary = bench
+    same, against = ablation_table.compare(out, [("itself", out, "eme,ride-noep:ride")])
+    assert same["finished"] and same["p_as_benchmarked_better"]["p"] == 0.5  # a method against itself: all ties
+    assert same["as_benchmarked_iqm"]["value"] == same["ablated_iqm"]["value"] == summary["methods"]["eme"]["clean"]["iqm"]["value"]
+    assert (against["ablated"], against["as_benchmarked"]) == ("ride-noep", "ride")
+    assert against["ablated_iqm"]["value"] == summary["methods"]["ride-noep"]["clean"]["iqm"]["value"]
+    assert against["as_benchmarked_iqm"]["value"] == summary["methods"]["ride"]["clean"]["iqm"]["value"]
+    assert against["reading"] == ablation_table._reading(against["p_as_benchmarked_better"]["ci"])
+    running = tmp_path / "running"
+    running.mkdir()
+    (later,) = ablation_table.compare(out, [("later", running, "eme")])
+    assert not later["finished"] and "| later | eme | — | not finished |" in ablation_table.markdown([later])
+
+    rows = tmp_path / "rows.json"
+    assert ablation_table.main([str(out), "--row", "itself", str(out), "eme", "--json", str(rows)]) == 0
+    assert "| itself | eme | " in capsys.readouterr().out and json.loads(rows.read_text())[0]["ablated"] == "eme"
+    assert ablation_table.main([str(out), "--row", "x", str(out), "nosuch"]) == 2
+    assert "has no method 'nosuch'" in capsys.readouterr().err
+    two_seeds = tmp_path / "two_seeds"  # compared on seeds the reference has not finished
+    two_seeds.mkdir()
+    shutil.copy(out / "summary.json", two_seeds / "summary.json")
+    (two_seeds / "benchmark.json").write_text(json.dumps({**asdict(ON_TWO_WORKERS), "seeds": 2}))
+    assert ablation_table.main([str(out), "--row", "x", str(two_seeds), "eme"]) == 2
+    assert "has not finished seeds 0-1" in capsys.readouterr().err
+
+
 def test_curve_points_are_evenly_spaced_and_end_at_the_last_update():
     assert curve_updates(50, 4) == (13, 25, 38, 50)
     assert curve_updates(2, 4) == (1, 2) and curve_updates(1, 4) == (1,) and curve_updates(50, 0) == ()
