@@ -130,6 +130,8 @@ def test_ablation_rows_compare_each_ablated_method_with_the_reference_on_the_sam
     assert against["ablated_iqm"]["value"] == summary["methods"]["ride-noep"]["clean"]["iqm"]["value"]
     assert against["as_benchmarked_iqm"]["value"] == summary["methods"]["ride"]["clean"]["iqm"]["value"]
     assert against["reading"] == ablation_table._reading(against["p_as_benchmarked_better"]["ci"])
+    (noisy,) = ablation_table.compare(out, [("itself", out, "eme")], evaluation="noisy")
+    assert noisy["ablated_iqm"]["value"] == summary["methods"]["eme"]["noisy"]["iqm"]["value"]
     running = tmp_path / "running"
     running.mkdir()
     (later,) = ablation_table.compare(out, [("later", running, "eme")])

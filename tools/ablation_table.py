@@ -7,7 +7,8 @@ to compare, ``ablated:as_benchmarked`` separated by commas, or one name for the 
 both (``eme``; ``ride-noep:ride,noveld-noep:noveld``). The reference is summarised over the
 ablation's seeds (0..n-1), so both sides meet the same starts, and P(as benchmarked > ablated)
 gets the benchmark's own stratified-bootstrap interval over (seed x test house) scores. An
-ablation that has not written its ``summary.json`` yet gets a "not finished" row.
+ablation that has not written its ``summary.json`` yet gets a "not finished" row. ``--evaluation
+noisy`` compares the evaluations with the Noisy-TV screen in every test house instead of the clean ones.
 """
 
 from __future__ import annotations
@@ -48,7 +49,7 @@ def _reading(ci: list[float]) -> str:
     return "as benchmarked is better" if ci[0] > 0.5 else "ablated is better" if ci[1] < 0.5 else "not resolved"
 
 
-def compare(reference: Path, rows: list[tuple[str, Path, str]]) -> list[dict]:
+def compare(reference: Path, rows: list[tuple[str, Path, str]], evaluation: str = "clean") -> list[dict]:
     """One entry per (row, pair): both IQMs with intervals, P and its interval, or ``finished: False``."""
     reference_config = saved_config(reference)
     summaries: dict[int, dict] = {}
@@ -72,14 +73,15 @@ def compare(reference: Path, rows: list[tuple[str, Path, str]]) -> list[dict]:
                 raise ConfigError(f"{ablation} has no method {ablated!r} (it ran {', '.join(ablated_methods)})")
             if standard not in standard_methods:
                 raise ConfigError(f"{reference} has no method {standard!r} (it ran {', '.join(standard_methods)})")
-            a, b = ablated_methods[ablated]["clean"], standard_methods[standard]["clean"]
+            a, b = ablated_methods[ablated][evaluation], standard_methods[standard][evaluation]
             if np.shape(a["scores"])[1] != np.shape(b["scores"])[1]:
                 raise ConfigError(f"{ablation} and {reference} are scored on different test houses: compare benchmarks "
                                   "run on the same --test-scenes")
             p, p_ci = improvement_estimate(np.array(b["scores"]), np.array(a["scores"]))
             out.append({"row": label, "ablation": str(ablation), "ablated": ablated, "as_benchmarked": standard,
-                        "finished": True, "seeds": seeds, "as_benchmarked_iqm": b["iqm"], "ablated_iqm": a["iqm"],
-                        "p_as_benchmarked_better": {"p": p, "ci": p_ci}, "reading": _reading(p_ci)})
+                        "finished": True, "seeds": seeds, "evaluation": evaluation, "as_benchmarked_iqm": b["iqm"],
+                        "ablated_iqm": a["iqm"], "p_as_benchmarked_better": {"p": p, "ci": p_ci},
+                        "reading": _reading(p_ci)})
     return out
 
 
@@ -102,10 +104,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("reference", type=Path, help="the benchmark the ablated methods are compared with")
     parser.add_argument("--row", nargs=3, action="append", required=True, metavar=("LABEL", "ABLATION", "PAIRS"),
                         help="a row's label, its benchmark folder and the methods to compare (ablated:as_benchmarked,...)")
+    parser.add_argument("--evaluation", choices=("clean", "noisy"), default="clean",
+                        help="which held-out evaluation to compare: clean, or with the Noisy-TV screen (default clean)")
     parser.add_argument("--json", type=Path, help="also write the rows as JSON here")
     args = parser.parse_args(argv)
     try:
-        result = compare(args.reference, [(label, Path(folder), pairs) for label, folder, pairs in args.row])
+        result = compare(args.reference, [(label, Path(folder), pairs) for label, folder, pairs in args.row],
+                         args.evaluation)
     except (ConfigError, OSError, ValueError) as exc:
         print(f"ablation_table: {exc}", file=sys.stderr)
         return 2
