@@ -144,10 +144,39 @@ def test_ablation_rows_compare_each_ablated_method_with_the_reference_on_the_sam
     assert "has no method 'nosuch'" in capsys.readouterr().err
     two_seeds = tmp_path / "two_seeds"  # compared on seeds the reference has not finished
     two_seeds.mkdir()
-    shutil.copy(out / "summary.json", two_seeds / "summary.json")
-    (two_seeds / "benchmark.json").write_text(json.dumps({**asdict(ON_TWO_WORKERS), "seeds": 2}))
+    (two_seeds / "summary.json").write_text(json.dumps({**summary, "config": {**summary["config"], "seeds": 2}}))
     assert ablation_table.main([str(out), "--row", "x", str(two_seeds), "eme"]) == 2
     assert "has not finished seeds 0-1" in capsys.readouterr().err
+    assert ablation_table.main([str(out / "summary.json"), "--row", "x", str(two_seeds), "eme"]) == 2
+    assert "has 1 seeds" in capsys.readouterr().err
+
+    # the run folders gone, the reference's summary.json gives the same rows
+    saved = tmp_path / "saved_summary.json"
+    shutil.copy(out / "summary.json", saved)
+    assert ablation_table.compare(saved, [("itself", out, "eme,ride-noep:ride")]) == [same, against]
+
+
+def test_stored_jobs_restore_into_a_benchmark_that_skips_them(bench, tmp_path, monkeypatch):
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "tools"))
+    import issue11_jobs
+
+    out, summary = bench
+    runs = tmp_path / "runs"
+    shutil.copytree(out, runs / "bench", ignore=shutil.ignore_patterns("summary.*", "*.png"))
+    unfinished = runs / "bench" / "runs" / "eme" / "seed0" / "eval_noisy.json"
+    unfinished.unlink()  # a job cut off before its last evaluation is not stored: it reruns
+    store = tmp_path / "store"
+    assert issue11_jobs.save(runs, store) == len(TINY.methods) - 1
+    assert not list(store.rglob("*.pt")) and not (store / "bench" / "runs" / "eme").exists()
+    fresh = tmp_path / "fresh"
+    assert issue11_jobs.restore(store, fresh) > 0 and issue11_jobs.restore(store, fresh) == 0  # never overwrites
+    kept = fresh / "bench" / "runs" / "rnd" / "seed0" / "eval_clean.json"
+    before = kept.stat().st_mtime_ns
+    again = run_benchmark(ON_TWO_WORKERS, fresh / "bench", progress=False)
+    assert kept.stat().st_mtime_ns == before  # restored jobs are not redone
+    for method in ("rnd", "random", "frontier"):
+        assert again["methods"][method]["clean"]["scores"] == summary["methods"][method]["clean"]["scores"]
+    assert (fresh / "bench" / "runs" / "eme" / "seed0" / "eval_noisy.json").exists()
 
 
 def test_curve_points_are_evenly_spaced_and_end_at_the_last_update():

@@ -2,7 +2,10 @@
 
     .venv/bin/python tools/ablation_table.py REFERENCE --row LABEL ABLATION PAIRS [--row ...] [--json FILE]
 
-REFERENCE and each ABLATION are folders given to `bench explore --out`. PAIRS names the methods
+REFERENCE and each ABLATION are folders given to `bench explore --out` (an ABLATION needs only its
+``summary.json``, so the copies under ``docs/results/ablations/`` serve); REFERENCE may also be a
+benchmark's ``summary.json`` alone (e.g. the committed ``docs/results/clean/summary.json``), whose
+per-(seed x house) scores are enough once the run folder is gone. PAIRS names the methods
 to compare, ``ablated:as_benchmarked`` separated by commas, or one name for the same method in
 both (``eme``; ``ride-noep:ride,noveld-noep:noveld``). The reference is summarised over the
 ablation's seeds (0..n-1), so both sides meet the same starts, and P(as benchmarked > ablated)
@@ -23,7 +26,7 @@ import numpy as np
 
 from eme_nav.errors import ConfigError
 from eme_nav.jobs.bench_explore import finished_seeds, saved_config, summarize
-from eme_nav.jobs.statistics import improvement_estimate
+from eme_nav.jobs.statistics import improvement_estimate, interval_estimate
 from eme_nav.training.train import write_json_atomic
 
 HEADER = ["| row | method | as benchmarked | ablated | P(as benchmarked > ablated) | reading |",
@@ -49,9 +52,37 @@ def _reading(ci: list[float]) -> str:
     return "as benchmarked is better" if ci[0] > 0.5 else "ablated is better" if ci[1] < 0.5 else "not resolved"
 
 
+def _from_summary(path: Path, seeds: int) -> dict:
+    """A saved summary's methods restricted to seeds 0..seeds-1: the scores and their IQM with interval,
+    computed as ``summarize`` computes them (the same bootstrap on the same rows)."""
+    saved = json.loads(path.read_text())
+    if saved["config"]["seeds"] < seeds:
+        raise ConfigError(f"{path} has {saved['config']['seeds']} seeds and the ablation is compared on seeds "
+                          f"0-{seeds - 1}: compare with a reference that ran as many")
+    methods = {}
+    for method, row in saved["methods"].items():
+        methods[method] = {}
+        for evaluation in ("clean", "noisy"):
+            scores = row[evaluation]["scores"][:seeds]
+            value, ci = interval_estimate(scores)
+            methods[method][evaluation] = {"scores": scores, "iqm": {"value": round(value, 4),
+                                                                       "ci": [round(c, 4) for c in ci]}}
+    return methods
+
+
+def _reference_methods(reference: Path, seeds: int) -> dict:
+    """The reference benchmark's methods summarised over seeds 0..seeds-1, from its run folder or its summary."""
+    if reference.is_file():
+        return _from_summary(reference, seeds)
+    config = saved_config(reference)
+    if finished_seeds(config, reference) < seeds:
+        raise ConfigError(f"{reference} has not finished seeds 0-{seeds - 1} for every method, which the ablation "
+                          "is compared on: let the reference benchmark finish first")
+    return summarize(replace(config, seeds=seeds), reference)["methods"]
+
+
 def compare(reference: Path, rows: list[tuple[str, Path, str]], evaluation: str = "clean") -> list[dict]:
     """One entry per (row, pair): both IQMs with intervals, P and its interval, or ``finished: False``."""
-    reference_config = saved_config(reference)
     summaries: dict[int, dict] = {}
     out = []
     for label, ablation, pairs_text in rows:
@@ -60,14 +91,12 @@ def compare(reference: Path, rows: list[tuple[str, Path, str]], evaluation: str 
             out += [{"row": label, "ablation": str(ablation), "ablated": a, "as_benchmarked": s, "finished": False}
                     for a, s in pairs]
             continue
-        seeds = saved_config(ablation).seeds
-        if finished_seeds(reference_config, reference) < seeds:
-            raise ConfigError(f"{reference} has not finished seeds 0-{seeds - 1} for every method, which {ablation} "
-                              "is compared on: let the reference benchmark finish first")
+        ablation_summary = json.loads((ablation / "summary.json").read_text())
+        seeds = ablation_summary["config"]["seeds"]
         if seeds not in summaries:
-            summaries[seeds] = summarize(replace(reference_config, seeds=seeds), reference)["methods"]
+            summaries[seeds] = _reference_methods(reference, seeds)
         standard_methods = summaries[seeds]
-        ablated_methods = json.loads((ablation / "summary.json").read_text())["methods"]
+        ablated_methods = ablation_summary["methods"]
         for ablated, standard in pairs:
             if ablated not in ablated_methods:
                 raise ConfigError(f"{ablation} has no method {ablated!r} (it ran {', '.join(ablated_methods)})")
