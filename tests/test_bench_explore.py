@@ -168,6 +168,8 @@ def test_stored_jobs_restore_into_a_benchmark_that_skips_them(bench, tmp_path, m
     store = tmp_path / "store"
     assert issue11_jobs.save(runs, store) == len(TINY.methods) - 1
     assert not list(store.rglob("*.pt")) and not (store / "bench" / "runs" / "eme").exists()
+    stored = json.loads((store / "bench" / "runs" / "rnd" / "seed0" / "eval_clean.json").read_text())["episodes"]
+    assert stored and not any("curve" in e for e in stored)  # the per-step traces are left in the run folder
     fresh = tmp_path / "fresh"
     assert issue11_jobs.restore(store, fresh) > 0 and issue11_jobs.restore(store, fresh) == 0  # never overwrites
     kept = fresh / "bench" / "runs" / "rnd" / "seed0" / "eval_clean.json"

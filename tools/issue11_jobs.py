@@ -6,7 +6,8 @@
 Each benchmark under RUNS_DIR (a ``bench explore --out`` folder with a ``benchmark.json``) is
 copied to STORE_DIR/<its name>/: its ``benchmark.json`` and, for every finished job (all its
 evaluations written), the small files ``bench explore`` reads back — ``train.json``,
-``metrics.csv`` and the evaluation, curve and extra-scene JSONs — without checkpoints or maps.
+``metrics.csv`` and the evaluation, curve and extra-scene JSONs — without checkpoints, maps or
+the evaluation episodes' per-step coverage traces (95 % of an evaluation's bytes; no summary reads them).
 ``restore`` copies them back where ``bench explore`` looks, never over a file that is there, so
 the benchmark skips those jobs and runs the rest. Unfinished jobs are not kept: they retrain.
 """
@@ -14,13 +15,25 @@ the benchmark skips those jobs and runs the rest. Unfinished jobs are not kept: 
 from __future__ import annotations
 
 import argparse
+import json
 import shutil
 import sys
 from pathlib import Path
 
 from eme_nav.jobs.bench_explore import job_done, saved_config
+from eme_nav.training.train import write_json_atomic
 
 KEPT = ("train.json", "metrics.csv", "eval_clean.json", "eval_noisy.json", "curve/*.json", "extra/*.json")
+
+
+def _copy_without_traces(path: Path, dest: Path) -> None:
+    if path.suffix != ".json":
+        shutil.copy2(path, dest)
+        return
+    result = json.loads(path.read_text())
+    for episode in result.get("episodes", []) if isinstance(result, dict) else []:
+        episode.pop("curve", None)
+    write_json_atomic(result, dest)
 
 
 def save(runs: Path, store: Path) -> int:
@@ -40,7 +53,7 @@ def save(runs: Path, store: Path) -> int:
                     for path in job.glob(pattern):
                         dest = target / path.relative_to(bench)
                         dest.parent.mkdir(parents=True, exist_ok=True)
-                        shutil.copy2(path, dest)
+                        _copy_without_traces(path, dest)
                 stored += 1
     return stored
 
