@@ -9,7 +9,11 @@
 set -eu
 cd /work/h2h-code  # the code frozen at ee7988d (a git worktree), so main can move on while this runs
 export PYTHONPATH=/work/h2h-code
-E="/work/main/.venv/bin/python -m eme_nav.cli"
+# the packages these runs use from 2026-12-17 on (a fresh install then gave random another trajectory in one test
+# house than the earlier runs' venv had; docs/results.md, Ablations): a venv of exactly these, built if missing
+VENV=/work/h2h-venv
+if [ ! -x $VENV/bin/python ]; then python3 -m venv $VENV && $VENV/bin/pip install -q -r /work/main/tools/issue11_requirements.txt; fi
+E="$VENV/bin/python -m eme_nav.cli"
 SHARED="../shared/scenes/aws_small_house ../shared/scenes/willowgarage"
 # the head-to-head's methods; the episodic-term ablations (ride-noep, noveld-noep) run at 3 seeds in step 4
 ALL=eme,eme-static,eme-ep,icm,rnd,ride,noveld,e3b,liberty,random,frontier
@@ -33,7 +37,7 @@ todo ablate_coef_0.05 && $E bench explore --methods liberty,random --seeds 3 $CO
 # 3. the bonus normaliser's ablation row: EME and NovelD with the bonus added raw (coefficient 1, their Table 9
 #    value), on ee7988d plus bench explore's --raw-bonus flag only (branch h2h-raw, defaults unchanged); recreate with
 #    git -C /work/main worktree add /work/h2h-code-raw h2h-raw
-todo ablate_raw_bonus && (cd /work/h2h-code-raw && PYTHONPATH=/work/h2h-code-raw /work/main/.venv/bin/python -m eme_nav.cli bench explore \
+todo ablate_raw_bonus && (cd /work/h2h-code-raw && PYTHONPATH=/work/h2h-code-raw $VENV/bin/python -m eme_nav.cli bench explore \
     --methods eme,noveld,random --seeds 3 $COMMON --raw-bonus --out /work/main/runs/h2h/ablate_raw_bonus)
 # 4. four times the budget, with held-out curves
 todo long && $E bench explore --methods eme,eme-static,eme-ep,noveld,e3b,random --seeds 3 --steps 204800 --workers 2 \
