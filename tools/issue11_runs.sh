@@ -39,9 +39,10 @@ todo ablate_coef_0.05 && $E bench explore --methods liberty,random --seeds 3 $CO
 #    git -C /work/main worktree add /work/h2h-code-raw h2h-raw
 todo ablate_raw_bonus && (cd /work/h2h-code-raw && PYTHONPATH=/work/h2h-code-raw $VENV/bin/python -m eme_nav.cli bench explore \
     --methods eme,noveld,random --seeds 3 $COMMON --raw-bonus --out /work/main/runs/h2h/ablate_raw_bonus)
-# 4. four times the budget, with held-out curves
+# 4. the head-to-head trained with the Noisy-TV screen in every training house (before the 4x runs: its jobs take
+#    ~15 minutes each, so a session's last half hour still finishes some, where a 4x job takes an hour)
+todo tv && $E bench explore --methods $ALL --seeds 5 $COMMON --train-noisy-tv --out /work/main/runs/h2h/tv
+# 5. four times the budget, with held-out curves
 todo long && $E bench explore --methods eme,eme-static,eme-ep,noveld,e3b,random --seeds 3 --steps 204800 --workers 2 \
     --sps-rounds 0 --quiet --eval-points 6 --extra-test-scenes $SHARED --out /work/main/runs/h2h/long
-# 5. the head-to-head trained with the Noisy-TV screen in every training house
-todo tv && $E bench explore --methods $ALL --seeds 5 $COMMON --train-noisy-tv --out /work/main/runs/h2h/tv
 echo done > /work/main/runs/h2h/DONE
