@@ -15,7 +15,7 @@ VENV=/work/h2h-venv
 if [ ! -x $VENV/bin/python ]; then python3 -m venv $VENV && $VENV/bin/pip install -q -r /work/main/tools/issue11_requirements.txt; fi
 E="$VENV/bin/python -m eme_nav.cli"
 SHARED="../shared/scenes/aws_small_house ../shared/scenes/willowgarage"
-# the head-to-head's methods; the episodic-term ablations (ride-noep, noveld-noep) run at 3 seeds in step 4
+# the head-to-head's methods; the episodic-term ablations (ride-noep, noveld-noep) run at 3 seeds in step 2
 ALL=eme,eme-static,eme-ep,icm,rnd,ride,noveld,e3b,liberty,random,frontier
 COMMON="--steps 51200 --workers 2 --sps-rounds 0 --quiet"
 RUNS=/work/main/runs/h2h
@@ -24,7 +24,7 @@ PYTHONPATH=/work/main /work/main/.venv/bin/python /work/main/tools/issue11_jobs.
 todo() { ! [ -f /work/main/docs/results/$1/summary.json ] && ! [ -f /work/main/docs/results/ablations/$1/summary.json ]; }  # no committed summary for stage $1
 # 1. the head-to-head, reward-free, 5 seeds, clean training; every method also on the two real scans
 todo clean && $E bench explore --methods $ALL --seeds 5 $COMMON --extra-test-scenes $SHARED --out /work/main/runs/h2h/clean
-# (ordered by what each tells per hour of the 2 cores: the ablations before the long runs, the Noisy-TV training last)
+# (ordered by what each tells per hour of the 2 cores: the ablations first)
 # 2. ablation rows, 3 seeds each: EME's metric trained as before issue 11 (4 steps, the latest rollout
 #    only); EME with the feed-forward policy; the baselines at their Table 9 coefficients
 todo ablate_metric && $E bench explore --methods eme,random --seeds 3 $COMMON --bonus-option updates=4 --bonus-option replay=1024 \
