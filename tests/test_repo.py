@@ -1,10 +1,14 @@
-"""Repository rules that are easy to break silently: layering, and CI running the README's commands."""
+"""Repository rules that are easy to break silently: layering, CI running the README's commands, what git keeps."""
 
 from __future__ import annotations
 
 import ast
 import re
+import shutil
+import subprocess
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "eme_nav"
@@ -48,3 +52,12 @@ def test_ci_runs_exactly_the_readme_setup_and_test_commands():
     ci = [line.strip() for line in (ROOT / ".ci" / "run").read_text().splitlines()]
     assert install in ci and test in ci
     assert ci.index(install) < ci.index(test)
+
+
+@pytest.mark.skipif(shutil.which("git") is None or not (ROOT / ".git").exists(), reason="needs a git checkout")
+def test_git_keeps_the_stored_benchmark_jobs():
+    """tools/issue11_jobs.py stores jobs under docs/results/jobs/<benchmark>/runs/, which the ignored
+    run folders' pattern (runs/) would otherwise drop from every commit without a word."""
+    stored = "docs/results/jobs/some_benchmark/runs/eme/seed0/metrics.csv"
+    assert subprocess.run(["git", "check-ignore", "-q", stored], cwd=ROOT).returncode == 1
+    assert subprocess.run(["git", "check-ignore", "-q", "runs/h2h/benchmark.json"], cwd=ROOT).returncode == 0
