@@ -42,6 +42,10 @@ todo ablate_raw_bonus && (cd /work/h2h-code-raw && PYTHONPATH=/work/h2h-code-raw
 # 4. the head-to-head trained with the Noisy-TV screen in every training house (before the 4x runs: its jobs take
 #    ~15 minutes each, so a session's last half hour still finishes some, where a 4x job takes an hour)
 todo tv && $E bench explore --methods $ALL --seeds 5 $COMMON --train-noisy-tv --out /work/main/runs/h2h/tv
+# 4b. the package control: EME and RND trained clean again, 5 seeds, in this venv. The Noisy-TV training ran in
+#     it and the clean head-to-head in the earlier one, so "trained with the screen vs without" also compares
+#     package versions; this row separates the two where the Noisy-TV comparison is resolved (EME, RND)
+todo venv_control && $E bench explore --methods eme,rnd,random --seeds 5 $COMMON --out /work/main/runs/h2h/venv_control
 # 5. four times the budget, with held-out curves
 todo long && $E bench explore --methods eme,eme-static,eme-ep,noveld,e3b,random --seeds 3 --steps 204800 --workers 2 \
     --sps-rounds 0 --quiet --eval-points 6 --extra-test-scenes $SHARED --out /work/main/runs/h2h/long
