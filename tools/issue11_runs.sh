@@ -40,7 +40,7 @@ todo ablate_coef_0.05 && $E bench explore --methods liberty,random --seeds 3 $CO
 todo ablate_raw_bonus && (cd /work/h2h-code-raw && PYTHONPATH=/work/h2h-code-raw $VENV/bin/python -m eme_nav.cli bench explore \
     --methods eme,noveld,random --seeds 3 $COMMON --raw-bonus --out /work/main/runs/h2h/ablate_raw_bonus)
 # 4. the head-to-head trained with the Noisy-TV screen in every training house (before the 4x runs: its jobs take
-#    ~15 minutes each, so a session's last half hour still finishes some, where a 4x job takes an hour)
+#    ~10 minutes each with their evaluations, so a session's last half hour still finishes some, where a 4x job takes an hour)
 todo tv && $E bench explore --methods $ALL --seeds 5 $COMMON --train-noisy-tv --out /work/main/runs/h2h/tv
 # 4b. the package control: EME and RND trained clean again, 5 seeds, in this venv. The Noisy-TV training ran in
 #     it and the clean head-to-head in the earlier one, so "trained with the screen vs without" also compares
