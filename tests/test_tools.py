@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+import blocked_steps  # noqa: E402
 import map_montage  # noqa: E402
 import run_diagnostics  # noqa: E402
 
@@ -74,3 +75,11 @@ def test_run_diagnostics_takes_medians_by_third_and_skips_what_cannot_be_compute
     table = capsys.readouterr().out
     assert "| eme | 1 | 1.5 ± 0 / 3 ± 0 / 6 ± 0 |" in table and "| 2 ± 0 / 4 ± 0 / — |" in table
     assert run_diagnostics.main([str(tmp_path)]) == 2  # not a benchmark folder
+
+
+def test_blocked_steps_counts_forward_steps_that_a_wall_shortened_or_stopped(capsys):
+    forward, collided, unmoved = blocked_steps.count_blocked("scenes/train/train_000", steps=60, seed=0)
+    assert forward > 100  # 8 agents, a third of their 60 steps forward
+    assert 0 < unmoved <= collided <= forward  # a step that did not move was stopped by something
+    assert blocked_steps.main(["--scenes", "scenes/train/train_000", "--steps", "5"]) == 0
+    assert "forward steps on scenes/train/train_000" in capsys.readouterr().out

@@ -14,9 +14,12 @@ import torch
 
 from eme_nav.bonus.registry import BONUSES
 from eme_nav.cli import main
+from eme_nav.env.vector import ExploreVectorEnv
 from eme_nav.errors import ConfigError
 from eme_nav.rl.ppo import PPOConfig
-from eme_nav.training.train import TrainConfig, read_metrics, train
+from eme_nav.rl.storage import RolloutStorage
+from eme_nav.scene.catalog import list_scenes
+from eme_nav.training.train import Rollout, TrainConfig, build_policy, read_metrics, train
 
 TINY = dict(scenes="scenes/train/train_000", num_envs=2, episode_steps=24, ppo=PPOConfig(num_steps=16, num_minibatches=2))
 
@@ -254,3 +257,24 @@ def test_raw_bonus_adds_the_bonus_as_computed_times_its_coefficient(tmp_path):
         assert float(raw["bonus_reward_mean"]) == pytest.approx(0.5 * float(raw["bonus_raw_mean"]), rel=1e-3, abs=1e-6)
         assert float(normalised["bonus_reward_mean"]) != pytest.approx(0.5 * float(normalised["bonus_raw_mean"]), rel=0.05)
     assert json.loads((tmp_path / "raw" / "config.json").read_text())["normalize_bonus"] is False
+
+
+def test_a_recurrent_rollout_keeps_the_acting_policys_logits_for_emes_kl():
+    """Eq. 9's KL compares pi at two states; with a GRU, pi(s_t) depends on the hidden state the agent
+    acted from, so the bonus must get the logits stored while acting, not a zero-state recomputation."""
+    cfg = TrainConfig(bonus="eme", recurrent=True, **TINY)
+    envs = ExploreVectorEnv(cfg.num_envs, list_scenes(cfg.scenes), cfg.env_config())
+    policy = build_policy(cfg, int(envs.single_action_space.n))
+    enc = cfg.encoder_config()
+    storage = RolloutStorage(16, cfg.num_envs, (enc.channels, cfg.resolution, cfg.resolution),
+                             int(envs.single_action_space.n), policy.hidden_size)
+    Rollout(envs, enc, seed=0, hidden=policy.initial_hidden(cfg.num_envs)).collect(policy, storage, torch.Generator().manual_seed(0))
+    t = storage.steps - 1  # inside the first 24-step episode: the GRU has carried 15 steps
+    assert not storage.episode_start[t].any() and storage.hidden[t].abs().sum() > 0
+    with torch.no_grad():
+        acting, _, _ = policy(storage.x[t], storage.hidden[t], storage.episode_start[t])
+        from_zero, _, _ = policy(storage.x[t], policy.initial_hidden(cfg.num_envs), storage.episode_start[t])
+    assert torch.allclose(storage.logits[t], acting, atol=1e-5)
+    assert (storage.logits[t] - from_zero).abs().max() > 1e-4
+    assert torch.equal(storage.transitions().logits, storage.logits)
+    envs.close()

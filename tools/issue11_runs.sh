@@ -41,7 +41,9 @@ todo ablate_raw_bonus && (cd /work/h2h-code-raw && PYTHONPATH=/work/h2h-code-raw
     --methods eme,noveld,random --seeds 3 $COMMON --raw-bonus --out /work/main/runs/h2h/ablate_raw_bonus)
 # 4. the head-to-head trained with the Noisy-TV screen in every training house (before the 4x runs: its jobs take
 #    ~10 minutes each with their evaluations, so a session's last half hour still finishes some, where a 4x job takes an hour)
-todo tv && $E bench explore --methods $ALL --seeds 5 $COMMON --train-noisy-tv --out /work/main/runs/h2h/tv
+#    (the two real scans were added on 2026-12-17 after the jobs had finished: bench explore evaluated only them)
+todo tv && $E bench explore --methods $ALL --seeds 5 $COMMON --train-noisy-tv --extra-test-scenes $SHARED \
+    --out /work/main/runs/h2h/tv
 # 4b. the package control: EME and RND trained clean again, 5 seeds, in this venv. The Noisy-TV training ran in
 #     it and the clean head-to-head in the earlier one, so "trained with the screen vs without" also compares
 #     package versions; this row separates the two where the Noisy-TV comparison is resolved (EME, RND)
