@@ -248,7 +248,8 @@ def test_the_ablation_flags_of_the_cli_reach_the_benchmark(tmp_path, monkeypatch
     assert not config.normalize_bonus and config.bonus_coef == 0.1 and not config.recurrent
     assert not config.train_config("rnd", 0).normalize_bonus
     assert cli.main(["bench", "explore", "--methods", "rnd,random", "--out", str(tmp_path)]) == 0
-    assert seen["config"].normalize_bonus and seen["config"].recurrent
+    paper = seen["config"]  # the defaults are the paper runs' settings (issue 11): 5 seeds, GRU, curves
+    assert paper.normalize_bonus and paper.recurrent and paper.seeds == 5 and paper.eval_points == 4
 
 
 def test_training_with_the_noisy_tv_is_a_setting_of_the_benchmark(tmp_path):
