@@ -91,7 +91,7 @@ def _is_config(tp: Any) -> bool:
     return isinstance(tp, type) and dataclasses.is_dataclass(tp)
 
 
-def _base(tp: Any) -> tuple[Any, bool]:
+def optional_type(tp: Any) -> tuple[Any, bool]:
     """``(T, optional)`` for ``T | None``, else ``(tp, False)``."""
     if typing.get_origin(tp) in (typing.Union, types.UnionType):
         args = [a for a in typing.get_args(tp) if a is not type(None)]
@@ -185,7 +185,7 @@ def add_arguments(
         flag = rename.get(path, meta.flag)
         default = _field_default(f)  # not cls(): its checks may import a registry (and torch)
         dest = prefix + path
-        tp, optional = _base(tp)
+        tp, optional = optional_type(tp)
         help_text: str = LazyHelp(meta.help, meta.choices) if callable(meta.choices) else meta.help
         common: dict[str, Any] = {"dest": dest, "default": argparse.SUPPRESS, "help": help_text}
         if isinstance(meta.choices, tuple):
@@ -298,7 +298,7 @@ def replace_paths(config: Any, values: Mapping[str, Any]) -> Any:
         top[head] = replace_paths(getattr(config, head), inner)
     hints = _hints(type(config))
     for name, value in list(top.items()):
-        tp, _ = _base(hints[name])
+        tp, _ = optional_type(hints[name])
         if typing.get_origin(tp) is tuple and isinstance(value, list):
             top[name] = tuple(value)
         elif (typing.get_origin(tp) is dict or tp is dict) and isinstance(value, list):
@@ -315,7 +315,7 @@ def from_dict(cls: type, data: Mapping[str, Any], where: str) -> Any:
         raise ConfigError(f"{where}: unknown setting(s) {', '.join(unknown)}; known: {', '.join(sorted(names))}")
     values: dict[str, Any] = {}
     for name, value in data.items():
-        tp, _ = _base(hints[name])
+        tp, _ = optional_type(hints[name])
         if _is_config(tp) and isinstance(value, Mapping):
             values[name] = from_dict(tp, value, f"{where}.{name}")
         elif typing.get_origin(tp) is tuple and isinstance(value, list):

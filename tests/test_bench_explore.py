@@ -51,7 +51,14 @@ def tiny(tmp_path_factory) -> ExploreBenchConfig:
 def finished(tmp_path_factory, tiny):
     """The benchmark once; tests that change a benchmark work on a copy (:func:`copy_of`)."""
     out = tmp_path_factory.mktemp("bench")
-    return out, run_benchmark(tiny, out, progress=False)
+    return out, _run(tiny, out)
+
+
+def _run(config: ExploreBenchConfig, out: Path) -> dict:
+    """The benchmark's summary as its summary.json holds it (what the returned record writes)."""
+    summary = run_benchmark(config, out, progress=False).to_json()
+    assert json.loads((out / "summary.json").read_text()) == summary
+    return summary
 
 
 def copy_of(finished, tmp_path) -> Path:
@@ -158,7 +165,7 @@ def test_the_held_out_curve_evaluates_the_kept_checkpoints(finished):
 def test_jobs_on_worker_processes_give_what_they_give_in_one(finished, tiny, tmp_path):
     """The documented benchmarks run a job per process (--workers 2): the same seeds, the same results."""
     out, summary = finished
-    parallel = run_benchmark(replace(tiny, methods=("random",), workers=2), tmp_path, progress=False)
+    parallel = _run(replace(tiny, methods=("random",), workers=2), tmp_path)
     for name in ("clean", "noisy"):
         assert parallel["methods"]["random"][name] == summary["methods"]["random"][name] | {
             "prob_improvement": {}  # no EME in this benchmark to compare with
@@ -172,7 +179,7 @@ def test_a_rerun_only_runs_missing_jobs_and_refuses_other_settings(finished, tin
     before = _mtimes(out / "runs")
     cut = out / "runs" / "rnd" / "seed1" / "eval_noisy.json"
     cut.unlink()  # a job cut off before its last evaluation
-    summary = run_benchmark(replace(tiny, seeds=3, methods=("random", "rnd")), out, progress=False)
+    summary = _run(replace(tiny, seeds=3, methods=("random", "rnd")), out)
     after = _mtimes(out / "runs")
     # finished jobs are not redone: only the missing evaluation (and evaluate's copy beside its maps) is written
     assert {p for p in before if after[p] != before[p]} == {cut, cut.with_suffix("") / "eval.json"}
@@ -190,7 +197,7 @@ def test_extra_scenes_and_a_lost_curve_point_are_evaluated_alone(finished, tiny,
     out = copy_of(finished, tmp_path)
     before = _mtimes(out / "runs")  # extra scenes added later: only their evaluations run
     more = replace(tiny, extra_test_scenes=("scenes/train/train_000",))
-    summary = run_benchmark(more, out, progress=False)
+    summary = _run(more, out)
     after = _mtimes(out / "runs")
     extras = {
         *out.glob("runs/*/seed*/extra/train_000.json"),  # the result, and evaluate's copy beside its maps
@@ -249,7 +256,7 @@ def test_a_half_trained_run_resumes_from_its_checkpoint_and_speeds_are_measured(
     run = out / "runs" / "eme" / "seed0"
     for name in ("train.json", "eval_clean.json", "eval_noisy.json"):  # as if killed after training
         (run / name).unlink()
-    summary = run_benchmark(replace(tiny, methods=("eme", "random"), sps_rounds=1, sps_updates=1), out, progress=False)
+    summary = _run(replace(tiny, methods=("eme", "random"), sps_rounds=1, sps_updates=1), out)
     rows = (run / "metrics.csv").read_text().strip().splitlines()
     assert [r.split(",")[0] for r in rows[1:]] == ["1", "2"]  # resumed at the end: no update repeated
     assert json.loads((run / "train.json").read_text())["global_step"] == 64
@@ -309,7 +316,7 @@ def test_stored_jobs_restore_into_a_benchmark_that_skips_them(finished, tiny, tm
     fresh = tmp_path / "fresh"
     assert job_store.restore(store, fresh) > 0 and job_store.restore(store, fresh) == 0  # never overwrites
     kept = {p: p.stat().st_mtime_ns for p in (fresh / "bench" / "runs").rglob("*.json")}
-    again = run_benchmark(tiny, fresh / "bench", progress=False)
+    again = _run(tiny, fresh / "bench")
     assert {p: p.stat().st_mtime_ns for p in kept} == kept  # restored jobs are not redone
     assert (fresh / "bench" / "runs" / "rnd" / "seed1" / "eval_noisy.json").exists()  # the unfinished one is
     for method in ("eme", "random"):  # jobs restored from the store score as they did
@@ -381,7 +388,7 @@ def test_the_cli_flags_reach_the_benchmark(tmp_path, monkeypatch):
 def test_training_with_the_noisy_tv_is_a_setting_of_the_benchmark(tiny, tmp_path):
     config = replace_paths(tiny, {"methods": ("none", "random"), "seeds": 1, "train.run.total_steps": 32,
                                   "eval_points": 0, "train.env.noisy_tv": True})  # fmt: skip
-    summary = run_benchmark(config, tmp_path, progress=False)
+    summary = _run(config, tmp_path)
     trained = json.loads((tmp_path / "runs" / "none" / "seed0" / "config.json").read_text())
     assert trained["env"]["noisy_tv"] is True and summary["config"]["train"]["env"]["noisy_tv"] is True
     assert _eval(tmp_path, "none", 0)["noisy_tv"] is False  # evaluation sets the screen itself

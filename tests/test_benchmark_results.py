@@ -13,6 +13,7 @@ import pytest
 
 from eme_nav.errors import ConfigError
 from eme_nav.jobs import ablation, diagnostics, job_store
+from eme_nav.jobs.explore_results import BenchmarkSummary
 
 ROOT = Path(__file__).resolve().parents[1]
 CAMPAIGN = ROOT / "results" / "exploration-head-to-head"
@@ -70,15 +71,23 @@ def _scores(level: float, seeds: int, houses: int = 2) -> list[list[float]]:
 
 
 def _summary(seeds: int, **levels: float) -> dict:
-    """A summary.json as `bench explore` writes it, with only what ablation rows read."""
+    """A summary.json as `bench explore` writes it, with made-up scores at the given levels."""
     methods = {}
     for method, level in levels.items():
-        row = {}
+        row: dict = {"kind": "learned", "seeds": seeds}
         for evaluation, shift in (("clean", 0.0), ("noisy", -0.02)):
             scores = _scores(level + shift, seeds)
-            row[evaluation] = {"scores": scores, "iqm": {"value": float(np.mean(scores)), "ci": [0, 1]}}
+            per_seed = np.mean(scores, 1).tolist()
+            row[evaluation] = {
+                "coverage": {"mean": float(np.mean(per_seed)), "std": float(np.std(per_seed))},
+                "explored_m2": {"mean": 10.0, "std": 1.0},
+                "per_seed": per_seed,
+                "scores": scores,
+                "iqm": {"value": float(np.mean(scores)), "ci": [0, 1]},
+            }
         methods[method] = row
-    return {"config": {"seeds": seeds}, "houses": ["test_000", "test_001"], "methods": methods}
+    houses = ["test_000", "test_001"]
+    return {"config": {"seeds": seeds}, "houses": houses, "ppo_sps": None, "env_only_sps": None, "methods": methods}
 
 
 def test_ablation_rows_compare_each_ablated_method_with_the_reference_on_the_same_seeds(tmp_path):
@@ -225,4 +234,5 @@ def test_a_stored_summary_is_drawn_again(tmp_path):
     assert {p.name for p in written} >= {"summary.json", "summary.md", "heldout_iqm.png", "heldout_curve.png"}
     assert (tmp_path / "summary.md").read_text() == (CAMPAIGN / "ablate_coef_0.05" / "summary.md").read_text()
     with pytest.raises(ConfigError, match="does not know"):
-        job_store.summary_config({"config": {"methods": ["eme"], "extra_test_scenes": [], "newer_setting": 1}})
+        config = {"methods": ["eme"], "extra_test_scenes": [], "newer_setting": 1}
+        BenchmarkSummary(config=config, ppo_sps=None, env_only_sps=None, methods={}).settings()

@@ -108,20 +108,17 @@ def test_bench_render_measures_every_mode_of_each_size(capsys):
 
 
 def test_bench_distributed_runs_one_process_and_two_ranks_side_by_side():
-    from eme_nav.jobs.bench_distributed import DistributedBenchConfig, bench_distributed
+    from eme_nav.cli import build_parser
+    from eme_nav.jobs.bench_distributed import bench_distributed
+    from eme_nav.jobs.distributed_config import DistributedBenchConfig
+    from eme_nav.options import build_config
 
-    config = DistributedBenchConfig(
-        ranks=(1, 2),
-        envs=2,
-        threads=2,
-        bonuses=("none",),
-        updates=1,
-        rounds=1,
-        scenes="scenes/train/train_000",
-        resolution=36,
-        rollout_steps=16,
-        sync_fracs=(0.5,),
-    )
+    argv = "bench distributed --ranks 1 2 --envs 2 --threads 2 --bonuses none --updates 1 --rounds 1 --resolution 36"
+    argv += " --scenes scenes/train/train_000 --rollout-steps 16 --sync-fracs 0.5"
+    args = build_parser().parse_args(argv.split())
+    config = build_config(DistributedBenchConfig(), args, args.config_flags)  # the flags generated from the config
+    assert config.train.env.num_envs == 2 and config.train.ppo.num_steps == 16 and config.sync_fracs == (0.5,)
+    assert config.train.policy.recurrent is False  # the template's policy, as the documented numbers were taken
     result = bench_distributed(config, progress=False)
     rows = {(r["ranks"], r["sync_frac"]): r for r in result["rows"]}
     assert sorted(rows) == [(1, 0.0), (2, 0.5)]  # preemption only where there are ranks to preempt
@@ -135,7 +132,8 @@ def test_bench_distributed_runs_one_process_and_two_ranks_side_by_side():
 
 def test_bench_distributed_refuses_shares_that_do_not_divide():
     from eme_nav.errors import ConfigError
-    from eme_nav.jobs.bench_distributed import DistributedBenchConfig
+    from eme_nav.jobs.distributed_config import DistributedBenchConfig
+    from eme_nav.training.config import EnvSettings, TrainConfig
 
     with pytest.raises(ConfigError, match="--envs 3 and --threads 2 must divide evenly"):
-        DistributedBenchConfig(ranks=(1, 2), envs=3)
+        DistributedBenchConfig(TrainConfig(env=EnvSettings(num_envs=3)), ranks=(1, 2))

@@ -268,7 +268,7 @@ DEPRECATED = [
     (["eval", "--agent", "random", "--steps", "40"], "--episode-steps",
      ["eval", "--agent", "random", "--episode-steps", "40"], "episode_steps", 40),
     (["record", "--scene", HOUSE, "--steps", "40"], "--episode-steps",
-     ["record", "--scene", HOUSE, "--episode-steps", "40"], "episode_steps", 40),
+     ["record", "--scene", HOUSE, "--episode-steps", "40"], "eval.episode_steps", 40),
     (["eme-factor", "run", "--steps", "64"], "--rollout-steps", ["eme-factor", "run", "--rollout-steps", "64"],
      "rollout_steps", 64),
     (["demo", "--train-steps", "2048"], "--total-steps", ["demo", "--total-steps", "2048"], "total_steps", 2048),

@@ -27,7 +27,7 @@ from eme_nav.rl.policy import ActorCritic
 from eme_nav.rl.ppo import PPOConfig
 from eme_nav.rl.storage import RolloutStorage, Transitions
 from eme_nav.sim.simulator import SimConfig
-from eme_nav.training.config import EnvSettings, PolicySettings, RunSettings, TrainConfig
+from eme_nav.training.config import EnvSettings, EvalSettings, PolicySettings, RunSettings, TrainConfig
 from eme_nav.training.rollout import Rollout
 from eme_nav.training.run_folder import load_checkpoint, read_metrics
 from eme_nav.training.train import train
@@ -282,16 +282,9 @@ def test_training_on_cuda_and_evaluating_the_checkpoint_on_the_cpu(tmp_path):
     ckpt = train(TINY, tmp_path / "run", progress=False, hardware=Hardware(device="cuda"))
     assert load_checkpoint(ckpt)["policy"]["actor.weight"].device.type == "cpu"
     for device in ("cpu", "cuda"):
-        result = evaluate(
-            PolicyAgent(ckpt, Hardware(device=device)),
-            "scenes/test/test_000",
-            1,
-            0,
-            TINY.env_config(),
-            progress=False,
-            episode_steps=8,
-        )
-        assert 0 < result["overall"]["coverage"]["mean"] <= 1
+        settings = EvalSettings(scenes="scenes/test/test_000", episodes=1, episode_steps=8)
+        result = evaluate(PolicyAgent(ckpt, Hardware(device=device)), settings, TINY.env_config(), progress=False)
+        assert 0 < result.overall.coverage.mean <= 1
 
 
 @CUDA

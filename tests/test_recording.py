@@ -19,7 +19,7 @@ from eme_nav.cli import main
 from eme_nav.rl.hardware import Hardware
 from eme_nav.rl.ppo import PPOConfig
 from eme_nav.scene.load import load_scene
-from eme_nav.training.config import EnvSettings, PolicySettings, RunSettings, TrainConfig
+from eme_nav.training.config import EnvSettings, EvalSettings, PolicySettings, RunSettings, TrainConfig
 from eme_nav.training.evaluate import evaluate
 from eme_nav.training.train import train
 from eme_nav.viz.rerun_log import MeshDisplayConfig, cluster_vertices, log_scene
@@ -146,17 +146,8 @@ def test_pictures_of_an_evaluation(tmp_path):
 
 
 def test_contact_sheet_grid(tmp_path):
-    evaluate(
-        RandomAgent(),
-        "scenes/test/test_001",
-        1,
-        0,
-        TrainConfig().env_config(),
-        out=tmp_path,
-        progress=False,
-        episode_steps=70,
-        sheet_every=10,
-    )
+    settings = EvalSettings(scenes="scenes/test/test_001", episodes=1, episode_steps=70)
+    evaluate(RandomAgent(), settings, TrainConfig().env_config(), out=tmp_path, progress=False, sheet_every=10)
     sheet = cv2.imread(str(tmp_path / "sheets" / "test_001_ep0.png"))
     assert sheet.shape[:2] == (2 * (128 + LABEL_HEIGHT), 6 * 128)  # 8 frames (0, 10, ..., 70) in rows of 6
 

@@ -15,7 +15,21 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "eme_nav"
 # Each layer may import only itself and the layers before it (the brief's one-way architecture).
-LAYERS = ["errors", "options", "scene", "render", "sim", "env", "agents", "rl", "bonus", "viz", "training", "top"]
+LAYERS = [
+    "errors",
+    "options",
+    "records",
+    "scene",
+    "render",
+    "sim",
+    "env",
+    "agents",
+    "rl",
+    "bonus",
+    "viz",
+    "training",
+    "top",
+]
 TOP = {"cli", "jobs", "__main__"}
 
 

@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from eme_nav.errors import ConfigError
+from eme_nav.jobs.explore_results import BenchmarkSummary
 from eme_nav.jobs.report import (
     END,
     MAX_BLOCK,
@@ -29,26 +30,31 @@ REPORT = "docs/reports/2026-12-17-reward-free-head-to-head.md"
 
 
 def _row(kind: str, iqm: float, ci: tuple[float, float], p_random: tuple[float, float, float] | None = None) -> dict:
-    clean = {"iqm": {"value": iqm, "ci": list(ci)}, "prob_improvement": {}}
+    spread = {"mean": iqm, "std": 0.01}
+    clean: dict = {"coverage": spread, "explored_m2": spread, "per_seed": [iqm] * 3}
+    clean.update(iqm={"value": iqm, "ci": list(ci)}, prob_improvement={})
     if p_random:
         clean["prob_improvement"]["random"] = {"p": p_random[0], "ci": list(p_random[1:])}
-    return {"kind": kind, "clean": clean}
+    return {"kind": kind, "seeds": 3, "clean": clean, "noisy": clean}
 
 
-def _summary(**methods: dict) -> dict:
-    return {"config": {"steps": 1024, "seeds": 3, "reward": "none"}, "houses": ["a", "b"], "methods": methods}
+def _summary(**methods: dict) -> BenchmarkSummary:
+    config = {"steps": 1024, "seeds": 3, "reward": "none"}
+    return BenchmarkSummary.from_json(
+        {"config": config, "houses": ["a", "b"], "ppo_sps": None, "env_only_sps": None, "methods": methods}
+    )
 
 
 @pytest.fixture(scope="module")
-def clean() -> dict:
-    return json.loads(CLEAN.read_text())
+def clean() -> BenchmarkSummary:
+    return BenchmarkSummary.read(CLEAN)
 
 
 def test_the_block_is_a_short_table_a_figure_two_sentences_and_the_reports_link(clean):
     block = results_block(clean, FIGURE, REPORT)
     assert len(block) < MAX_BLOCK == 1500
     rows = [line for line in block.splitlines() if line.startswith("| ") and "---" not in line][1:]
-    assert len(rows) == len(clean["methods"])  # every method, best first
+    assert len(rows) == len(clean.methods)  # every method, best first
     iqms = [float(r.split("|")[2].split()[0]) for r in rows]
     assert iqms == sorted(iqms, reverse=True)
     assert "| NovelD | 0.557 [0.508, 0.607] |" in rows and "| EME | 0.304 [0.287, 0.320] |" in rows
@@ -114,7 +120,7 @@ def test_the_readme_gets_the_block_between_its_markers_atomically(tmp_path, clea
 
 def test_readme_results_writes_the_block_only_with_links_that_lead_somewhere(tmp_path, clean):
     summary = tmp_path / "summary.json"
-    summary.write_text(json.dumps(clean))
+    summary.write_text(json.dumps(clean.to_json()))
     readme = tmp_path / "README.md"
     readme.write_text(f"{START}\n{END}\n")
     (tmp_path / "fig.png").write_bytes(b"png")
@@ -123,7 +129,7 @@ def test_readme_results_writes_the_block_only_with_links_that_lead_somewhere(tmp
     (tmp_path / "report.md").write_text("# report\n")
     assert readme_results(summary, readme, "fig.png", "report.md#reading") is True
     assert "![held-out coverage, IQM with 95 % intervals](fig.png)" in readme.read_text()
-    other = copy.deepcopy(clean)
+    other = copy.deepcopy(clean.to_json())
     other["methods"]["eme"]["clean"]["iqm"]["value"] = 0.9
     summary.write_text(json.dumps(other))
     assert readme_results(summary, readme, "fig.png", "report.md") is True

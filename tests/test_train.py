@@ -32,7 +32,7 @@ from eme_nav.rl.hardware import Hardware
 from eme_nav.rl.ppo import PPOConfig
 from eme_nav.rl.storage import RolloutStorage
 from eme_nav.scene.catalog import list_scenes
-from eme_nav.training.config import BonusSettings, EnvSettings, PolicySettings, RunSettings, TrainConfig
+from eme_nav.training.config import BonusSettings, EnvSettings, EvalSettings, PolicySettings, RunSettings, TrainConfig
 from eme_nav.training.evaluate import PolicyAgent, evaluate
 from eme_nav.training.rollout import Rollout
 from eme_nav.training.run_folder import load_checkpoint, parameter_digest, read_metrics, save_atomic
@@ -513,12 +513,12 @@ def test_training_with_the_noisy_tv_and_evaluation_choosing_its_own_screen(tmp_p
     agent = PolicyAgent(run / "ckpt.pt")
     for noisy in (False, True):
         screens = Screens()
-        result = evaluate(agent, TEST_HOUSE, 1, 0, agent.config.env_config(), progress=False, episode_steps=8,
-                          noisy_tv=noisy, observer=screens)  # fmt: skip
-        assert screens.seen == [noisy] and result["noisy_tv"] is noisy
-        assert ("screen_in_view" in result["overall"]) is noisy
-        assert all((e["screen_in_view"] is None) is not noisy for e in result["episodes"])
-    assert 0 <= result["overall"]["screen_in_view"]["mean"] <= 1
+        settings = EvalSettings(scenes=TEST_HOUSE, episodes=1, episode_steps=8, noisy_tv=noisy)
+        result = evaluate(agent, settings, agent.config.env_config(), progress=False, observer=screens)
+        assert screens.seen == [noisy] and result.noisy_tv is noisy
+        assert (result.overall.screen_in_view is not None) is noisy
+        assert all((e.screen_in_view is None) is not noisy for e in result.episodes or [])
+    assert result.overall.screen_in_view is not None and 0 <= result.overall.screen_in_view.mean <= 1
 
 
 def test_training_at_128_pixels_with_the_coverage_reward_and_evaluating_at_that_size(runs, tmp_path, capsys):

@@ -18,15 +18,6 @@ def add_scene_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scale", default="auto", help="file units to metres, e.g. 0.001 for mm (default: detect)")
 
 
-def add_data_root_arg(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--data-root",
-        metavar="DIR",
-        help="the folder of a habitat dataset named in the scenes (hm3d:val...), as downloaded for habitat-sim "
-        "(default: $EME_NAV_DATA)",
-    )
-
-
 def add_hardware_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--device", default="auto", help="auto (CUDA when there is a GPU, else the CPU), cpu, cuda or cuda:N"

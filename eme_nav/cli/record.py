@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import replace
 
-from eme_nav.cli.common import add_hardware_args, add_renamed, hardware
+from eme_nav.cli.common import add_hardware_args, hardware
+from eme_nav.options import add_arguments, build_config
 
 
 class _MethodAction(argparse.Action):
@@ -17,18 +19,27 @@ class _MethodAction(argparse.Action):
         namespace.methods = methods
 
 
+# record's episodes, as eval's settings declare them; the scene is one, given by --scene
+EVAL_SKIP = ("scenes", "data_root", "episodes_file", "noisy_tv")
+
+
+def _eval_defaults():
+    from eme_nav.training.config import EvalSettings
+
+    return EvalSettings(episodes=1)  # one episode per method: a recording is for looking at
+
+
 def run(args) -> int:
-    from eme_nav.training.record import RecordConfig, record
+    from eme_nav.training.record import record
+    from eme_nav.viz.recording_config import RecordConfig
 
     t0 = time.perf_counter()
-    config = RecordConfig(resolution=args.resolution, every=args.every, map_every=args.map_every)
+    settings = replace(build_config(_eval_defaults(), args, args.config_flags, "eval."), scenes=args.scene)
+    config = build_config(RecordConfig(), args, args.config_flags, "record.")
     summary = record(
         args.methods or [],
-        args.scene,
-        args.episodes,
-        args.seed,
+        settings,
         args.out,
-        steps=args.episode_steps,
         labels=args.label,
         config=config,
         progress=not args.quiet,
@@ -45,6 +56,9 @@ def run(args) -> int:
 
 
 def add_parser(commands) -> None:
+    from eme_nav.training.config import EvalSettings
+    from eme_nav.viz.recording_config import RecordConfig
+
     rc = commands.add_parser(
         "record", help="record episodes of one or more methods on one scene into a Rerun .rrd file"
     )
@@ -56,17 +70,9 @@ def add_parser(commands) -> None:
     rc.add_argument(
         "--label", action="append", help="one name per --checkpoint/--agent, in order (default: bonus/agent name)"
     )
-    rc.add_argument("--episodes", type=int, default=1, help="episodes per method (same starts for every method)")
-    add_renamed(rc, "--episode-steps", "--steps", type=int, default=500, help="steps per episode (Habitat: 500)")
-    rc.add_argument("--seed", type=int, default=0, help="seeds every random draw (the same seed gives the same result)")
-    rc.add_argument(
-        "--resolution", type=int, default=128, help="recorded camera images (a checkpoint still acts on its own)"
-    )
-    rc.add_argument(
-        "--every", type=int, default=1, help="log camera images every k-th step (poses and scalars every step)"
-    )
-    rc.add_argument("--map-every", type=int, default=10, help="log the top-down map every k-th step")
+    flags = add_arguments(rc, EvalSettings, skip=EVAL_SKIP, prefix="eval.", defaults=_eval_defaults)
+    flags.update(add_arguments(rc, RecordConfig, prefix="record."))
     rc.add_argument("--quiet", action="store_true", help="no progress bar")
     rc.add_argument("--out", default="run.rrd", help="the Rerun recording (.rrd) to write")
     add_hardware_args(rc)
-    rc.set_defaults(func=run, methods=[])
+    rc.set_defaults(func=run, methods=[], config_flags=flags)

@@ -13,7 +13,6 @@ sets them as a table, :func:`plot` draws both sides' IQM with its interval.
 
 from __future__ import annotations
 
-import json
 from dataclasses import replace
 from pathlib import Path
 
@@ -21,8 +20,10 @@ import numpy as np
 
 from eme_nav.errors import ConfigError
 from eme_nav.jobs.explore_config import finished_seeds, saved_config
+from eme_nav.jobs.explore_results import EVALUATIONS, BenchmarkSummary
 from eme_nav.jobs.explore_summary import summarize
 from eme_nav.jobs.statistics import improvement_estimate, interval_estimate
+from eme_nav.records import to_json
 from eme_nav.viz.plots import plot_intervals
 
 HEADER = [
@@ -56,22 +57,34 @@ def _iqm(scores) -> dict:
     return {"value": round(value, 4), "ci": [round(c, 4) for c in ci]}
 
 
+def _sides(summary: BenchmarkSummary, where: Path, seeds: int | None = None) -> dict[str, dict[str, dict]]:
+    """Per method and evaluation its (seeds x houses) scores and their IQM with interval; with ``seeds``
+    restricted to seeds 0..seeds-1 and the IQM computed again as ``summarize`` computes it (the same
+    bootstrap on the same rows)."""
+    sides: dict[str, dict[str, dict]] = {}
+    for method, row in summary.methods.items():
+        sides[method] = {}
+        for evaluation in EVALUATIONS:
+            side = row.scores_of(evaluation)
+            if side.scores is None or side.iqm is None:
+                raise ConfigError(
+                    f"{where} was written before the per-(seed x house) scores existed: summarise its run folder "
+                    "again (eme-nav jobs summarize) to compare it"
+                )
+            scores = side.scores if seeds is None else side.scores[:seeds]
+            sides[method][evaluation] = {"scores": scores, "iqm": to_json(side.iqm) if seeds is None else _iqm(scores)}
+    return sides
+
+
 def _from_summary(path: Path, seeds: int) -> tuple[dict, list[str]]:
-    """A saved summary's methods restricted to seeds 0..seeds-1 (the scores and their IQM with interval,
-    computed as ``summarize`` computes them: the same bootstrap on the same rows), and its test houses."""
-    saved = json.loads(path.read_text())
-    if saved["config"]["seeds"] < seeds:
+    """A saved summary's methods restricted to seeds 0..seeds-1, and its test houses."""
+    saved = BenchmarkSummary.read(path)
+    if saved.settings().seeds < seeds:
         raise ConfigError(
-            f"{path} has {saved['config']['seeds']} seeds and the ablation is compared on seeds "
+            f"{path} has {saved.settings().seeds} seeds and the ablation is compared on seeds "
             f"0-{seeds - 1}: compare with a reference that ran as many"
         )
-    methods: dict[str, dict[str, dict]] = {}
-    for method, row in saved["methods"].items():
-        methods[method] = {}
-        for evaluation in ("clean", "noisy"):
-            scores = row[evaluation]["scores"][:seeds]
-            methods[method][evaluation] = {"scores": scores, "iqm": _iqm(scores)}
-    return methods, saved["houses"]
+    return _sides(saved, path, seeds), saved.houses or []
 
 
 def _reference_methods(reference: Path, seeds: int) -> tuple[dict, list[str]]:
@@ -86,7 +99,7 @@ def _reference_methods(reference: Path, seeds: int) -> tuple[dict, list[str]]:
             "is compared on: let the reference benchmark finish first"
         )
     summary = summarize(replace(config, seeds=seeds), reference)
-    return summary["methods"], summary["houses"]
+    return _sides(summary, reference), summary.houses or []
 
 
 def _without(side: dict, houses: list[str], without: tuple[str, ...]) -> dict:
@@ -114,13 +127,13 @@ def compare(
                 for a, s in pairs
             ]
             continue
-        ablation_summary = json.loads((ablation / "summary.json").read_text())
-        seeds = ablation_summary["config"]["seeds"]
+        ablation_summary = BenchmarkSummary.read(ablation / "summary.json")
+        seeds = ablation_summary.settings().seeds
         if seeds not in references:
             references[seeds] = _reference_methods(reference, seeds)
         standard_methods, houses = references[seeds]
-        ablated_methods = ablation_summary["methods"]
-        if ablation_summary.get("houses", houses) != houses:
+        ablated_methods = _sides(ablation_summary, ablation / "summary.json")
+        if (ablation_summary.houses or houses) != houses:
             raise ConfigError(
                 f"{ablation} and {reference} are scored on different test houses: compare benchmarks "
                 "run on the same --test-scenes"

@@ -10,95 +10,40 @@ running statistics) over its update.
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import tempfile
-from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
-from eme_nav.errors import ConfigError, EmeNavError
+from eme_nav.errors import EmeNavError
+from eme_nav.jobs.distributed_config import DistributedBenchConfig
+from eme_nav.options import to_dict
 from eme_nav.training.run_folder import read_metrics
 
 PHASES = ("time_rollout_s", "time_bonus_compute_s", "time_ppo_s", "time_bonus_update_s")
 LEARNING = ("time_bonus_compute_s", "time_ppo_s", "time_bonus_update_s")
 
 
-@dataclass(frozen=True)
-class DistributedBenchConfig:
-    """What ``bench distributed`` measures.
-
-    Attributes:
-        ranks: the rank counts compared (1 is a plain process, no torchrun).
-        envs: total environments, divided evenly across the ranks.
-        threads: total torch threads for the learner, divided across the ranks.
-        bonuses: bonuses measured (``none`` is plain PPO).
-        updates: timed updates per run (one warm-up update more is run and dropped).
-        rounds: interleaved repetitions of every variant.
-        sync_fracs: DD-PPO preemption thresholds measured for every rank count above 1 (0: off).
-            With scenes of unequal cost per rank (a folder whose scenes differ), the ranks on the
-            slow scenes are the stragglers preemption is for.
-        scenes, resolution, rollout_steps, seed: the training runs' settings.
-        data_root: the habitat dataset folder when ``scenes`` names a dataset split (``hm3d:train``).
-    """
-
-    ranks: tuple[int, ...] = (1, 2)
-    envs: int = 8
-    threads: int = 2
-    bonuses: tuple[str, ...] = ("none", "eme")
-    updates: int = 3
-    rounds: int = 2
-    sync_fracs: tuple[float, ...] = (0.0,)
-    scenes: str = "train"
-    resolution: int = 64
-    rollout_steps: int = 128
-    seed: int = 0
-    data_root: str | None = None
-
-    def __post_init__(self) -> None:
-        for r in self.ranks:
-            if r < 1 or self.envs % r or self.threads % r:
-                raise ConfigError(
-                    f"--ranks {r}: --envs {self.envs} and --threads {self.threads} must divide evenly "
-                    "by every rank count"
-                )
-        if any(not 0.0 <= f <= 1.0 for f in self.sync_fracs):
-            raise ConfigError(f"--sync-fracs {list(self.sync_fracs)}: each must be a share between 0 and 1")
-        if self.updates < 1 or self.rounds < 1:
-            raise ConfigError(f"--updates and --rounds must be >= 1, got {self.updates} and {self.rounds}")
-
-
 def _command(config: DistributedBenchConfig, bonus: str, ranks: int, out: Path, sync_frac: float = 0.0) -> list[str]:
-    steps = (config.updates + 1) * config.envs * config.rollout_steps
+    """``eme-nav train`` of the variant's settings (written beside the run as ``settings.json``), under torchrun
+    with ``ranks`` ranks above one."""
+    settings = out.with_name(out.name + "_settings.json")
+    settings.write_text(json.dumps(to_dict(config.variant(bonus, ranks, sync_frac))))
+    threads = str(config.threads // ranks)
     train = [
         "-m",
         "eme_nav",
         "train",
-        "--bonus",
-        bonus,
-        "--scenes",
-        config.scenes,
-        "--total-steps",
-        str(steps),
-        "--feed-forward",  # the policy its measurements in docs/distributed.md were taken with
-        "--envs",
-        str(config.envs // ranks),
-        "--resolution",
-        str(config.resolution),
-        "--rollout-steps",
-        str(config.rollout_steps),
-        "--seed",
-        str(config.seed),
-        "--checkpoint-every",
-        "1000",
+        "--config",
+        str(settings),
         "--torch-threads",
-        str(config.threads // ranks),
+        threads,
         "--quiet",
         "--out",
         str(out),
-        *(["--data-root", config.data_root] if config.data_root else []),
-        *(["--sync-frac", str(sync_frac)] if sync_frac else []),
     ]
     if ranks == 1:
         return [sys.executable, *train]
@@ -115,7 +60,8 @@ def _measure(config: DistributedBenchConfig, bonus: str, ranks: int, sync_frac: 
     learning = np.array([sum(float(r[k]) for k in LEARNING) for r in rows])
     reduce = np.array([float(r.get("time_allreduce_s") or 0.0) for r in rows])
     # the steps each update collected (fewer than planned where preemption cut a rollout short)
-    steps = np.array([float(r.get("steps_collected") or config.envs * config.rollout_steps) for r in rows])
+    planned = config.train.env.num_envs * config.train.ppo.num_steps
+    steps = np.array([float(r.get("steps_collected") or planned) for r in rows])
     return {
         "steps_per_s": float(np.median(steps / seconds)),
         "update_s": float(np.median(seconds)),
@@ -153,7 +99,7 @@ def bench_distributed(config: DistributedBenchConfig, progress: bool = True) -> 
                 "bonus": bonus,
                 "ranks": ranks,
                 "sync_frac": frac,
-                "envs_per_rank": config.envs // ranks,
+                "envs_per_rank": config.train.env.num_envs // ranks,
                 "threads_per_rank": config.threads // ranks,
                 **{k: round(v, 3) for k, v in med.items()},
                 "vs_one_process": round(med["steps_per_s"] / base, 3),
@@ -161,7 +107,7 @@ def bench_distributed(config: DistributedBenchConfig, progress: bool = True) -> 
                 "allreduce_share_of_learning": round(med["allreduce_s"] / med["learning_s"], 4),
             }
         )
-    return {"config": asdict(config), "rows": rows, "table": _table(rows)}
+    return {"config": config.to_json(), "rows": rows, "table": _table(rows)}
 
 
 def _table(rows: list[dict]) -> str:

@@ -31,17 +31,20 @@ from eme_nav.bonus.registry import BONUSES
 from eme_nav.errors import ConfigError
 from eme_nav.jobs.explore_config import ExploreBenchConfig, curve_path, extra_path, job_dir, job_done
 from eme_nav.jobs.explore_report import write_summary
+from eme_nav.jobs.explore_results import BenchmarkSummary, CurvePoint
 from eme_nav.jobs.explore_summary import summarize
+from eme_nav.records import to_json
 from eme_nav.rl.hardware import Hardware, available_cores
 from eme_nav.training.config import TrainConfig, changed_settings
 from eme_nav.training.evaluate import PolicyAgent, evaluate
+from eme_nav.training.results import EvalResult
 from eme_nav.training.run_folder import CHECKPOINT, kept_checkpoint, read_metrics, write_json_atomic
 from eme_nav.training.train import train
 
 
 def run_benchmark(
     config: ExploreBenchConfig, out: str | Path, progress: bool = True, hardware: Hardware = Hardware()
-) -> dict:
+) -> BenchmarkSummary:
     """Run (or finish) every job, then write ``summary.json``, ``summary.md`` and the plots.
 
     ``hardware`` is how the jobs compute (each run records it); with several workers each gets
@@ -116,35 +119,17 @@ def _run_job(config: ExploreBenchConfig, out: Path, method: str, seed: int, hard
         agent, env_config = PolicyAgent(d / CHECKPOINT, hardware), cfg.env_config()
     for name, noisy in (("clean", False), ("noisy", True)):
         if not (d / f"eval_{name}.json").exists():
-            result = evaluate(
-                agent,
-                config.test_scenes,
-                config.episodes,
-                seed,
-                env_config,
-                out=d / f"eval_{name}",
-                progress=False,
-                episode_steps=config.train.env.episode_steps,
-                noisy_tv=noisy,
-                data_root=config.train.env.data_root,
-            )
-            write_json_atomic(result, d / f"eval_{name}.json")
+            settings = config.eval_settings(seed, noisy_tv=noisy)
+            result = evaluate(agent, settings, env_config, out=d / f"eval_{name}", progress=False)
+            write_json_atomic(result.to_json(), d / f"eval_{name}.json")
     if method in BONUSES:
         _curve_points(config, d, cfg, hardware)
     for scene in config.extra_test_scenes:
         path = extra_path(d, scene)
         if not path.exists():
-            result = evaluate(
-                agent,
-                scene,
-                config.episodes,
-                seed,
-                env_config,
-                out=path.with_suffix(""),
-                progress=False,
-                episode_steps=config.train.env.episode_steps,
-            )
-            write_json_atomic(result, path)
+            settings = replace(config.eval_settings(seed), scenes=scene, data_root=None)
+            result = evaluate(agent, settings, env_config, out=path.with_suffix(""), progress=False)
+            write_json_atomic(result.to_json(), path)
 
 
 def _curve_points(config: ExploreBenchConfig, run: Path, cfg: TrainConfig, hardware: Hardware) -> None:
@@ -157,29 +142,20 @@ def _curve_points(config: ExploreBenchConfig, run: Path, cfg: TrainConfig, hardw
         if path.exists():
             continue
         if update == cfg.num_updates:
-            result = json.loads((run / "eval_clean.json").read_text())
+            result = EvalResult.read(run / "eval_clean.json")
         else:
-            result = evaluate(
-                PolicyAgent(kept_checkpoint(run, update), hardware),
-                config.test_scenes,
-                config.curve_episodes,
-                cfg.run.seed,
-                cfg.env_config(),
-                progress=False,
-                episode_steps=config.train.env.episode_steps,
-                data_root=config.train.env.data_root,
-            )
+            agent = PolicyAgent(kept_checkpoint(run, update), hardware)
+            settings = replace(config.eval_settings(cfg.run.seed), episodes=config.curve_episodes)
+            result = evaluate(agent, settings, cfg.env_config(), progress=False)
         path.parent.mkdir(exist_ok=True)
-        write_json_atomic(
-            {
-                "update": update,
-                "global_step": update * cfg.env.num_envs * cfg.ppo.num_steps,
-                "episodes_per_scene": result["episodes_per_scene"],
-                "overall": result["overall"],
-                "per_scene": result["per_scene"],
-            },
-            path,
+        point = CurvePoint(
+            update=update,
+            global_step=update * cfg.env.num_envs * cfg.ppo.num_steps,
+            episodes_per_scene=result.episodes_per_scene,
+            overall=result.overall,
+            per_scene=result.per_scene,
         )
+        write_json_atomic(to_json(point), path)
 
 
 def _run_sps(rows: list[dict]) -> float:

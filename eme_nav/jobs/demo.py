@@ -15,9 +15,10 @@ import numpy as np
 from eme_nav.agents import RandomAgent
 from eme_nav.env.explore import ExploreEnv
 from eme_nav.errors import ConfigError
+from eme_nav.records import to_json
 from eme_nav.rl.hardware import Hardware
 from eme_nav.scene.catalog import list_scenes
-from eme_nav.training.config import BonusSettings, RunSettings, TrainConfig
+from eme_nav.training.config import BonusSettings, EvalSettings, RunSettings, TrainConfig
 from eme_nav.training.evaluate import PolicyAgent, evaluate
 from eme_nav.training.run_folder import read_metrics, write_json_atomic
 from eme_nav.training.train import train
@@ -53,13 +54,12 @@ def run_demo(
     ckpt = train(config, out / "run", resume=resume, hardware=hardware, overwrite=overwrite)
 
     print(f"3/3 evaluating on {test_scene.parent.name} (never seen in training), {episodes} episodes each")
-    trained = evaluate(
-        PolicyAgent(ckpt, hardware), test_scene, episodes, seed + 1, config.env_config(), out=out / "eval_eme"
-    )
-    rand = evaluate(RandomAgent(), test_scene, episodes, seed + 1, config.env_config(), out=out / "eval_random")
+    settings = EvalSettings(scenes=str(test_scene), episodes=episodes, seed=seed + 1)
+    trained = evaluate(PolicyAgent(ckpt, hardware), settings, config.env_config(), out=out / "eval_eme")
+    rand = evaluate(RandomAgent(), settings, config.env_config(), out=out / "eval_random")
     curves = {
-        f"EME ({train_steps} steps)": np.array([e["curve"] for e in trained["episodes"]]),
-        "random": np.array([e["curve"] for e in rand["episodes"]]),
+        f"EME ({train_steps} steps)": np.array([e.curve for e in trained.episodes or []]),
+        "random": np.array([e.curve for e in rand.episodes or []]),
     }
     plot_curves(
         curves,
@@ -96,15 +96,15 @@ def run_demo(
     summary = {
         "test_scene": str(test_scene),
         "train_steps": train_steps,
-        "eme": trained["overall"],
-        "random": rand["overall"],
+        "eme": to_json(trained.overall),
+        "random": to_json(rand.overall),
     }
     write_json_atomic(summary, out / "summary.json")
-    e, r = trained["overall"], rand["overall"]
+    e, r = trained.overall, rand.overall
     print(
-        f"coverage on {test_scene.parent.name}: EME {e['coverage']['mean']:.3f} ± {e['coverage']['std']:.3f} "
-        f"({e['explored_m2']['mean']:.1f} m²), random {r['coverage']['mean']:.3f} ± {r['coverage']['std']:.3f} "
-        f"({r['explored_m2']['mean']:.1f} m²)"
+        f"coverage on {test_scene.parent.name}: EME {e.coverage.mean:.3f} ± {e.coverage.std:.3f} "
+        f"({e.explored_m2.mean:.1f} m²), random {r.coverage.mean:.3f} ± {r.coverage.std:.3f} "
+        f"({r.explored_m2.mean:.1f} m²)"
     )
     print(f"wrote {out}/coverage.png, training.png, topdown.png, first_*.png, summary.json, run/, eval_*/")
     return summary

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from eme_nav.errors import ConfigError
 from eme_nav.options import setting, to_dict
-from eme_nav.training.config import RunSettings, TrainConfig
+from eme_nav.training.config import EvalSettings, RunSettings, TrainConfig
 
 
 def default_methods() -> tuple[str, ...]:
@@ -106,6 +106,17 @@ class ExploreBenchConfig:
         config = replace(t, bonus=bonus, run=replace(t.run, seed=seed))
         keep = curve_updates(config.num_updates, self.eval_points)
         return replace(config, run=replace(config.run, keep_checkpoints=keep))
+
+    def eval_settings(self, seed: int, noisy_tv: bool = False) -> EvalSettings:
+        """How every final policy and reference agent is evaluated on the test split (eval seed ``seed``)."""
+        return EvalSettings(
+            scenes=self.test_scenes,
+            data_root=self.train.env.data_root,
+            episodes=self.episodes,
+            episode_steps=self.train.env.episode_steps,
+            seed=seed,
+            noisy_tv=noisy_tv,
+        )
 
     def to_json(self) -> dict:
         return to_dict(self)

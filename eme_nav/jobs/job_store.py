@@ -28,8 +28,9 @@ from pathlib import Path, PurePosixPath
 from typing import Any
 
 from eme_nav.errors import ConfigError
-from eme_nav.jobs.explore_config import ExploreBenchConfig, finished_seeds, job_done, saved_config
+from eme_nav.jobs.explore_config import finished_seeds, job_done, saved_config
 from eme_nav.jobs.explore_report import write_summary
+from eme_nav.jobs.explore_results import BenchmarkSummary, Interim
 from eme_nav.jobs.explore_summary import summarize
 
 KEPT = ("train.json", "metrics.csv", "eval_clean.json", "eval_noisy.json", "curve/*.json", "extra/*.json")
@@ -183,19 +184,14 @@ def summarize_finished(benchmark: Path, out: Path) -> int:
     finished = replace(config, seeds=n)
     summary = summarize(finished, benchmark)
     if n < config.seeds:
-        summary["interim"] = {"finished_seeds": n, "of_seeds": config.seeds, "benchmark": str(benchmark)}
+        summary = summary.with_interim(Interim(finished_seeds=n, of_seeds=config.seeds, benchmark=str(benchmark)))
     write_summary(finished, summary, out)
     return n
-
-
-def summary_config(summary: dict) -> ExploreBenchConfig:
-    """The settings a ``summary.json`` was written with (today's layout or the flat one before it)."""
-    return ExploreBenchConfig.from_json(summary["config"], "the summary's config")
 
 
 def redraw_summary(summary_path: Path, out: Path) -> list[Path]:
     """A stored ``summary.json``'s ``summary.md`` and plots, drawn again into ``out`` by this version's code,
     with the summary beside them; returns the files written."""
-    summary = json.loads(summary_path.read_text())
-    write_summary(summary_config(summary), summary, out)
+    summary = BenchmarkSummary.read(summary_path)
+    write_summary(summary.settings(), summary, out)
     return [out / "summary.json", out / "summary.md", *sorted(out.glob("*.png"))]

@@ -10,11 +10,11 @@ against the random walk by the probability of improvement) and a link to the dat
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 
 from eme_nav.errors import ConfigError
+from eme_nav.jobs.explore_results import BenchmarkSummary, Interval, Scores
 
 START, END = "<!-- results:start -->", "<!-- results:end -->"
 # how the tables and sentences name each method (the papers' spelling); a method not listed keeps its name
@@ -42,12 +42,19 @@ def method_name(method: str) -> str:
     return NAMES.get(method, method)
 
 
-def _interval(iqm: dict) -> str:
-    return f"{iqm['value']:.3f} [{iqm['ci'][0]:.3f}, {iqm['ci'][1]:.3f}]"
+def _interval(iqm: Interval) -> str:
+    return f"{iqm.value:.3f} [{iqm.ci[0]:.3f}, {iqm.ci[1]:.3f}]"
 
 
-def _overlap(a: dict, b: dict) -> bool:
-    return a["ci"][0] <= b["ci"][1] and b["ci"][0] <= a["ci"][1]
+def _overlap(a: Interval, b: Interval) -> bool:
+    return a.ci[0] <= b.ci[1] and b.ci[0] <= a.ci[1]
+
+
+def _iqm(summary: BenchmarkSummary, method: str, evaluation: str) -> Interval:
+    iqm = summary.methods[method].scores_of(evaluation).iqm
+    if iqm is None:
+        raise ConfigError(f"the summary's {method} has no IQM (written before the score-matrix statistics)")
+    return iqm
 
 
 def _names(methods: list[str]) -> str:
@@ -55,41 +62,42 @@ def _names(methods: list[str]) -> str:
     return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
 
 
-def iqm_table(summary: dict, evaluation: str = "clean") -> str:
+def iqm_table(summary: BenchmarkSummary, evaluation: str = "clean") -> str:
     """| method | IQM [95 % CI] |, every method of the summary, best first."""
-    rows = sorted(summary["methods"].items(), key=lambda kv: -kv[1][evaluation]["iqm"]["value"])
+    rows = sorted(summary.methods, key=lambda m: -_iqm(summary, m, evaluation).value)
     lines = ["| method | held-out IQM [95 % CI] |", "|---|---|"]
-    lines += [f"| {method_name(m)} | {_interval(r[evaluation]['iqm'])} |" for m, r in rows]
+    lines += [f"| {method_name(m)} | {_interval(_iqm(summary, m, evaluation))} |" for m in rows]
     return "\n".join(lines)
 
 
-def leader_sentence(summary: dict, evaluation: str = "clean") -> str:
+def leader_sentence(summary: BenchmarkSummary, evaluation: str = "clean") -> str:
     """Which learned method covers the most, and whether its interval clears every other learned method's."""
-    methods = summary["methods"]
-    learned = [m for m, r in methods.items() if r.get("kind") == "learned"]
+    learned = [m for m, r in summary.methods.items() if r.kind == "learned"]
     if not learned:
         raise ConfigError("the summary has no learned method: there is no leader to name")
-    best = max(learned, key=lambda m: methods[m][evaluation]["iqm"]["value"])
-    top = methods[best][evaluation]["iqm"]
-    close = [m for m in learned if m != best and _overlap(top, methods[m][evaluation]["iqm"])]
+    best = max(learned, key=lambda m: _iqm(summary, m, evaluation).value)
+    top = _iqm(summary, best, evaluation)
+    close = [m for m in learned if m != best and _overlap(top, _iqm(summary, m, evaluation))]
     where = "clear of every other learned method's" if not close else f"overlapping {_names(close)}'s"
     return (
         f"Among the learned methods {method_name(best)} covers the most (IQM {_interval(top)}), its interval {where}."
     )
 
 
-def comparison_sentence(summary: dict, method: str = "eme", baseline: str = "random", evaluation: str = "clean") -> str:
+def comparison_sentence(
+    summary: BenchmarkSummary, method: str = "eme", baseline: str = "random", evaluation: str = "clean"
+) -> str:
     """Where ``method`` stands against ``baseline``: P(method > baseline)'s interval decides (the benchmark's
     rule: it excludes 0.5), the IQMs with their intervals say by how much."""
-    methods = summary["methods"]
+    methods = summary.methods
     for m in (method, baseline):
         if m not in methods:
             raise ConfigError(f"the summary has no method {m!r} (it ran {', '.join(methods)})")
-    ours, theirs = methods[method][evaluation], methods[baseline][evaluation]
-    p = ours["prob_improvement"].get(baseline)
+    ours: Scores = methods[method].scores_of(evaluation)
+    p = ours.improvement(baseline)
     if p is None:
         raise ConfigError(f"the summary has no probability of improvement of {method} over {baseline}")
-    low, high = p["ci"]
+    low, high = p.ci
     verdict = (
         f"covers more than {method_name(baseline)}"
         if low > 0.5
@@ -98,22 +106,28 @@ def comparison_sentence(summary: dict, method: str = "eme", baseline: str = "ran
         else f"is not told apart from {method_name(baseline)}"
     )
     return (
-        f"{method_name(method)} {verdict} (IQM {_interval(ours['iqm'])} against {_interval(theirs['iqm'])}; "
-        f"P({method_name(method)} > {method_name(baseline)}) = {p['p']:.2f} [{low:.2f}, {high:.2f}])."
+        f"{method_name(method)} {verdict} (IQM {_interval(_iqm(summary, method, evaluation))} against "
+        f"{_interval(_iqm(summary, baseline, evaluation))}; "
+        f"P({method_name(method)} > {method_name(baseline)}) = {p.p:.2f} [{low:.2f}, {high:.2f}])."
     )
 
 
 def results_block(
-    summary: dict, figure: str, report: str, method: str = "eme", baseline: str = "random", evaluation: str = "clean"
+    summary: BenchmarkSummary,
+    figure: str,
+    report: str,
+    method: str = "eme",
+    baseline: str = "random",
+    evaluation: str = "clean",
 ) -> str:
     """The README's results block: the IQM table, the figure, two sentences from the numbers, the report's link.
     ``figure`` and ``report`` are link targets as the README reaches them (relative to its folder)."""
-    config = summary["config"]
-    reward_free = "reward-free " if config.get("reward", "none") == "none" else ""
+    config = summary.settings()
+    reward_free = "reward-free " if config.train.env.reward == "none" else ""
     block = "\n".join(
         [
-            f"Held-out coverage of the {len(summary['houses'])} unseen test houses after {config['steps']:,} "
-            f"{reward_free}training steps, {config['seeds']} seeds per method:",
+            f"Held-out coverage of the {len(summary.houses or [])} unseen test houses after "
+            f"{config.train.run.total_steps:,} {reward_free}training steps, {config.seeds} seeds per method:",
             "",
             iqm_table(summary, evaluation),
             "",
@@ -161,4 +175,4 @@ def readme_results(summary_path: Path, readme: Path, figure: str, report: str) -
     for target in (figure, report):
         if not (readme.parent / target.split("#")[0]).is_file():
             raise ConfigError(f"{target} is not a file relative to {readme.parent}: the README's link would be broken")
-    return update_readme(readme, results_block(json.loads(summary_path.read_text()), figure, report))
+    return update_readme(readme, results_block(BenchmarkSummary.read(summary_path), figure, report))

@@ -291,3 +291,46 @@ def changed_settings(saved: TrainConfig, new: TrainConfig) -> list[str]:
         if getattr(getattr(saved, group), name) != getattr(getattr(new, group), name):
             changed.append(path)
     return changed
+
+
+@dataclass(frozen=True)
+class EvalSettings:
+    """An evaluation: which scenes, how many episodes of how many steps, from which starts.
+
+    ``eme-nav eval``'s flags are generated from it (``record`` shares the episode settings), and
+    :func:`eme_nav.training.evaluate.evaluate` takes it; the environment itself (resolution,
+    sensors) is the checkpoint's, or the defaults' for a reference agent.
+    """
+
+    scenes: str = setting(
+        "test",
+        flag="--scenes",
+        help="a split name (test), a folder of scenes, a scene or a habitat dataset split (hm3d:val)",
+    )
+    data_root: str | None = setting(
+        None,
+        flag="--data-root",
+        help="the folder of a habitat dataset named in the scenes, as downloaded for habitat-sim "
+        "(default: $EME_NAV_DATA)",
+    )
+    episodes_file: str | None = setting(
+        None,
+        flag="--episodes-file",
+        metavar="FILE.json.gz",
+        help="evaluate from a habitat-lab PointNav/ObjectNav episode file's starts (every episode on the scenes; "
+        "--episodes is then unused)",
+    )
+    episodes: int = setting(3, flag="--episodes", help="episodes per scene")
+    episode_steps: int = setting(
+        500, flag="--episode-steps", deprecated=("--steps",), help="steps per episode (Habitat: 500)"
+    )
+    seed: int = setting(0, flag="--seed", help="seeds the start poses and the policy's action draws")
+    noisy_tv: bool = setting(False, flag="--noisy-tv", help="evaluate with the Noisy-TV screen on")
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ConfigError(f"must be >= 1, got {self.episodes}", field="episodes")
+        if self.episode_steps < 1:  # in the words of the env's own check
+            raise ConfigError(
+                f"(the episode length) must be an integer >= 1, got {self.episode_steps!r}", field="episode_steps"
+            )

@@ -9,7 +9,7 @@ reuses this loop rather than a copy of it.
 from __future__ import annotations
 
 import pickle
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Protocol
 
@@ -27,10 +27,11 @@ from eme_nav.rl.encoder import decode_observations, pack_observations
 from eme_nav.rl.hardware import Hardware, place, torch_threads
 from eme_nav.scene.catalog import list_scenes
 from eme_nav.scene.datasets import scene_id
-from eme_nav.scene.episodes import EpisodeStart
+from eme_nav.scene.episodes import EpisodeStart, read_episodes
 from eme_nav.sim.agent import ACTIONS
 from eme_nav.sim.simulator import Agent
-from eme_nav.training.config import TrainConfig
+from eme_nav.training.config import EvalSettings, TrainConfig
+from eme_nav.training.results import Episode, EvalResult, UnnavigableStart
 from eme_nav.training.run_folder import load_checkpoint, write_json_atomic
 from eme_nav.training.train import bonus_spec, build_policy, encoder_config
 from eme_nav.viz.plots import plot_curves, save_figure
@@ -141,21 +142,6 @@ class EpisodeObserver(Protocol):
         """After the scene's last step."""
 
 
-@dataclass(frozen=True)
-class Episode:
-    scene: str
-    index: int
-    coverage: float
-    explored_m2: float
-    explorable_m2: float
-    steps: int
-    collisions: int
-    actions: dict[str, int]  # how often each action was taken: a policy that spins shows here
-    curve: list[float]  # coverage after each step (index 0: after the first view)
-    screen_in_view: float | None = None  # with the Noisy-TV: share of steps with the screen in sight
-    episode_id: str | None = None  # the habitat episode it started from (--episodes-file)
-
-
 def make_agent(checkpoint: str | Path | None, agent: str | None, hardware: Hardware = Hardware()):
     """The agent to evaluate and the env config it needs (a checkpoint fixes the resolution)."""
     if (checkpoint is None) == (agent is None):
@@ -170,55 +156,41 @@ def make_agent(checkpoint: str | Path | None, agent: str | None, hardware: Hardw
 
 def evaluate(
     agent,
-    scenes,
-    episodes: int,
-    seed: int,
+    settings: EvalSettings,
     env_config: EnvConfig,
     out: str | Path | None = None,
     progress: bool = True,
-    episode_steps: int | None = None,
-    noisy_tv: bool = False,
     observer: EpisodeObserver | None = None,
     sheet_every: int = 50,
-    data_root: str | Path | None = None,
-    starts: list[EpisodeStart] | None = None,
-) -> dict:
-    """Per-scene and overall coverage ratio and explored m² (mean ± std over episodes).
+) -> EvalResult:
+    """Per-scene and overall coverage ratio and explored m² (mean ± std over episodes), as an :class:`EvalResult`.
 
-    ``noisy_tv`` puts the Noisy-TV screen in every scene (and counts the steps it is in sight);
-    without it the scenes are clean, also for a policy trained with the screen on.
+    ``settings.noisy_tv`` puts the Noisy-TV screen in every scene (and counts the steps it is in
+    sight); without it the scenes are clean, also for a policy trained with the screen on.
     With ``out``: ``eval.json``; per episode a top-down map (``maps/``) and a contact sheet of
     every ``sheet_every``-th RGB frame (``sheets/``); per scene a coverage-over-time plot
     (``coverage/``).
 
-    ``starts`` (habitat's episode starts, :func:`eme_nav.scene.episodes.read_episodes`) replace
-    the sampled ones: every start on one of ``scenes`` is an episode (``episodes`` is then
-    unused; scenes without any are listed under ``scenes_without_episodes``); a start off the
-    navigable map is listed under ``unnavigable_starts``, not moved.
+    ``settings.episodes_file`` (habitat's episodes, :func:`eme_nav.scene.episodes.read_episodes`)
+    replaces the sampled starts: every start on one of the scenes is an episode
+    (``settings.episodes`` is then unused; scenes without any are listed under
+    ``scenes_without_episodes``); a start off the navigable map is listed under
+    ``unnavigable_starts``, not moved.
     """
-    if episodes < 1:
-        raise ConfigError(f"--episodes must be >= 1, got {episodes}")
+    if sheet_every < 1:
+        raise ConfigError(f"sheet_every must be >= 1, got {sheet_every}")
+    starts = read_episodes(settings.episodes_file) if settings.episodes_file else None  # before any scene loads
     threads = agent.hardware.rollout_threads if isinstance(agent, PolicyAgent) else 1
     with torch_threads(threads):  # the policy acts between ray casts, as in a training rollout
-        return _evaluate(
-            agent,
-            scenes,
-            episodes,
-            seed,
-            env_config,
-            out,
-            progress,
-            episode_steps,
-            noisy_tv,
-            observer,
-            sheet_every,
-            data_root,
-            starts,
-        )
+        return _evaluate(agent, settings, env_config, out, progress, observer, sheet_every, starts)
 
 
 def _scene_env(
-    scene: Path, episodes: int, env_config: EnvConfig, starts: list[EpisodeStart] | None, unnavigable: list[dict]
+    scene: Path,
+    episodes: int,
+    env_config: EnvConfig,
+    starts: list[EpisodeStart] | None,
+    unnavigable: list[UnnavigableStart],
 ) -> tuple[ExploreVectorEnv | None, dict | None]:
     """The scene's env and its reset options: ``episodes`` sampled starts, or the navigable ones
     of ``starts`` (the others go to ``unnavigable``)."""
@@ -235,7 +207,9 @@ def _scene_env(
         )
     good = [s for s in starts if world.navmap.is_navigable(np.array(s.position))]
     unnavigable += [
-        {"episode_id": s.episode_id, "scene": s.scene, "position": list(s.position)} for s in starts if s not in good
+        UnnavigableStart(episode_id=s.episode_id, scene=s.scene, position=list(s.position))
+        for s in starts
+        if s not in good
     ]
     if not good:
         return None, None
@@ -245,11 +219,10 @@ def _scene_env(
     return env, {"starts": [{"position": s.position, "yaw": s.yaw_deg, "episode_id": s.episode_id} for s in good]}
 
 
-def _eval_env_config(env_config: EnvConfig, episode_steps: int | None, noisy_tv: bool) -> EnvConfig:
+def _eval_env_config(env_config: EnvConfig, episode_steps: int, noisy_tv: bool) -> EnvConfig:
     """``env_config`` with the episode length asked for, and the screen on exactly when asked, whatever the
     checkpoint was trained with."""
-    if episode_steps is not None:
-        env_config = replace(env_config, episode_steps=episode_steps)
+    env_config = replace(env_config, episode_steps=episode_steps)
     return replace(env_config, sim=replace(env_config.sim, noisy_tv=noisy_tv))
 
 
@@ -335,17 +308,17 @@ def _scene_episodes(scene: Path, run: _SceneRun, noisy_tv: bool, options: dict |
     info = run.info
     return [
         Episode(
-            str(scene),
-            i,
-            float(info["coverage"][i]),
-            float(info["explored_m2"][i]),
-            float(info["explorable_m2"][i]),
-            a.steps,
-            a.collisions,
-            {name: int(run.taken[i, k]) for name, k in ACTIONS.items()},
-            [round(float(c), 4) for c in run.curves[i]],
-            round(run.screen_steps[i] / max(1, a.steps), 4) if noisy_tv else None,
-            options["starts"][i]["episode_id"] if options else None,
+            scene=str(scene),
+            index=i,
+            coverage=float(info["coverage"][i]),
+            explored_m2=float(info["explored_m2"][i]),
+            explorable_m2=float(info["explorable_m2"][i]),
+            steps=a.steps,
+            collisions=a.collisions,
+            actions={name: int(run.taken[i, k]) for name, k in ACTIONS.items()},
+            curve=[round(float(c), 4) for c in run.curves[i]],
+            screen_in_view=round(run.screen_steps[i] / max(1, a.steps), 4) if noisy_tv else None,
+            episode_id=options["starts"][i]["episode_id"] if options else None,
         )
         for i, a in enumerate(run.agents)
     ]
@@ -380,29 +353,28 @@ def _write_scene_figures(out: Path, scene: Path, env: ExploreVectorEnv, run: _Sc
 
 def _evaluate(
     agent,
-    scenes,
-    episodes: int,
-    seed: int,
+    settings: EvalSettings,
     env_config: EnvConfig,
     out: str | Path | None,
     progress: bool,
-    episode_steps: int | None,
-    noisy_tv: bool,
     observer: EpisodeObserver | None,
     sheet_every: int,
-    data_root: str | Path | None,
     starts: list[EpisodeStart] | None,
-) -> dict:
-    if sheet_every < 1:
-        raise ConfigError(f"sheet_every must be >= 1, got {sheet_every}")
-    env_config = _eval_env_config(env_config, episode_steps, noisy_tv)
-    episode_steps = env_config.episode_steps
-    paths = list_scenes(scenes, data_root)
+) -> EvalResult:
+    env_config = _eval_env_config(env_config, settings.episode_steps, settings.noisy_tv)
+    episode_steps, episodes, noisy_tv, seed, scenes = (
+        settings.episode_steps,
+        settings.episodes,
+        settings.noisy_tv,
+        settings.seed,
+        settings.scenes,
+    )
+    paths = list_scenes(scenes, settings.data_root)
     by_scene: dict[str, list[EpisodeStart]] = {}  # empty without starts: every scene samples its own
     if starts is not None:
         by_scene, without, elsewhere = _starts_by_scene(starts, paths, scenes)
         paths = [p for p in paths if scene_id(p) in by_scene]
-    unnavigable: list[dict] = []
+    unnavigable: list[UnnavigableStart] = []
     out = Path(out) if out is not None else None
     episodes_out: list[Episode] = []
     bar = tqdm(total=len(paths) * episode_steps, unit="step", desc="eval", disable=not progress)
@@ -420,52 +392,20 @@ def _evaluate(
     if not episodes_out:  # every start was off our navigable map
         raise SceneError(
             f"none of the {len(starts or [])} episode starts on {len(paths)} scene(s) is on the navigable map "
-            f"(e.g. {unnavigable[0]['scene']} at {unnavigable[0]['position']} in our mesh frame): check that "
+            f"(e.g. {unnavigable[0].scene} at {unnavigable[0].position} in our mesh frame): check that "
             "the episode file is for these scenes, and the scenes' navigable area (eme-nav topdown SCENE)"
         )
-    result = summarize(episodes_out)
-    result.update(seed=seed, episodes_per_scene=episodes, episode_steps=episode_steps, noisy_tv=noisy_tv)
+    asked: dict = dict(seed=seed, episodes_per_scene=episodes, episode_steps=episode_steps, noisy_tv=noisy_tv)
     if starts is not None:
-        result.update(
+        asked.update(
             episodes_per_scene=None,
             episode_starts=len(starts),
             unnavigable_starts=unnavigable,
             scenes_without_episodes=without,
             starts_on_other_scenes=elsewhere,
         )
+    result = EvalResult.of(episodes_out, **asked)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-        write_json_atomic(result, out / "eval.json")
+        write_json_atomic(result.to_json(), out / "eval.json")
     return result
-
-
-def _mean_std(values: list[float]) -> dict[str, float]:
-    return {"mean": round(float(np.mean(values)), 4), "std": round(float(np.std(values)), 4)}
-
-
-def summarize(episodes: list[Episode]) -> dict:
-    scenes = sorted({e.scene for e in episodes})
-    per_scene = {
-        s: {
-            "coverage": _mean_std([e.coverage for e in episodes if e.scene == s]),
-            "explored_m2": _mean_std([e.explored_m2 for e in episodes if e.scene == s]),
-            "episodes": sum(e.scene == s for e in episodes),
-        }
-        for s in scenes
-    }
-    taken = {name: sum(e.actions[name] for e in episodes) for name in ACTIONS}
-    total = max(1, sum(taken.values()))
-    overall = {
-        "coverage": _mean_std([e.coverage for e in episodes]),
-        "explored_m2": _mean_std([e.explored_m2 for e in episodes]),
-        "episodes": len(episodes),
-        "action_fractions": {name: round(n / total, 4) for name, n in taken.items()},
-    }
-    in_view = [e.screen_in_view for e in episodes if e.screen_in_view is not None]
-    if episodes and len(in_view) == len(episodes):
-        overall["screen_in_view"] = _mean_std(in_view)
-    return {
-        "overall": overall,
-        "per_scene": per_scene,
-        "episodes": [asdict(e) for e in episodes],
-    }

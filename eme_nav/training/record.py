@@ -21,51 +21,21 @@ import torch
 from eme_nav.bonus.base import Bonus
 from eme_nav.env.vector import ExploreVectorEnv
 from eme_nav.errors import ConfigError
+from eme_nav.records import to_json
 from eme_nav.render.renderer import Renderer
 from eme_nav.rl.encoder import EncoderConfig, decode_observations, pack_observations
 from eme_nav.rl.hardware import Hardware
 from eme_nav.rl.storage import Transitions
 from eme_nav.scene.catalog import list_scenes
+from eme_nav.training.config import EvalSettings
 from eme_nav.training.evaluate import PolicyAgent, evaluate, make_agent
 from eme_nav.training.train import encoder_config
 from eme_nav.viz import rerun_log as rl
+from eme_nav.viz.recording_config import RecordConfig
 from eme_nav.viz.topdown import topdown_image
 
 TIMELINE = "step"
 _COLLISION_COLOR = (220, 40, 40)
-
-
-@dataclass(frozen=True)
-class RecordConfig:
-    """What a recording holds.
-
-    Attributes:
-        resolution: side of the recorded camera images. A checkpoint still acts on its own
-            training resolution; the recorded views are rendered separately from the same pose
-            when the two differ (one extra ray cast per logged frame), so the policy sees
-            exactly what it was trained on and the recording is as sharp as asked.
-        every: camera images every k-th step (poses, paths, collisions and scalars every step).
-        map_every: the top-down map every k-th step (a PNG of the whole floor, the largest
-            item per step: 10 keeps it a few MB per episode). Step 0 and the last step are
-            always logged.
-        map_pixels: longest side of the map image.
-        jpeg_quality: of the RGB images.
-        mesh: how the scene mesh is simplified for display.
-    """
-
-    resolution: int = 128
-    every: int = 1
-    map_every: int = 10
-    map_pixels: int = 600
-    jpeg_quality: int = 85
-    mesh: rl.MeshDisplayConfig = field(default_factory=rl.MeshDisplayConfig)
-
-    def __post_init__(self) -> None:
-        for name in ("resolution", "every", "map_every", "map_pixels"):
-            if getattr(self, name) < 1:
-                raise ConfigError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
-        if not 1 <= self.jpeg_quality <= 100:
-            raise ConfigError(f"jpeg_quality must be in [1, 100], got {self.jpeg_quality}")
 
 
 @dataclass
@@ -303,17 +273,15 @@ class RerunObserver:
 
 def record(
     methods: list[tuple[str, str]],
-    scene: str | Path,
-    episodes: int,
-    seed: int,
+    settings: EvalSettings,
     out: str | Path,
-    steps: int = 500,
     labels: list[str] | None = None,
     config: RecordConfig = RecordConfig(),
     progress: bool = True,
     hardware: Hardware = Hardware(),
 ) -> dict:
-    """Record every method's ``episodes`` episodes of ``scene`` into ``out``; returns a summary.
+    """Record every method's ``settings.episodes`` episodes of the scene ``settings.scenes`` into ``out``;
+    returns a summary.
 
     ``methods`` are ``("checkpoint", path)`` or ``("agent", name)`` pairs in order; ``labels``
     name them in the recording (default: the checkpoint's bonus, or the agent's name).
@@ -324,9 +292,12 @@ def record(
         raise ConfigError(
             f"{len(labels)} --label for {len(methods)} methods: give one --label per --checkpoint/--agent, in order"
         )
-    paths = list_scenes(scene)
+    paths = list_scenes(settings.scenes, settings.data_root)
     if len(paths) != 1:
-        raise ConfigError(f"--scene {scene} holds {len(paths)} scenes: record one scene (a scene folder or mesh file)")
+        raise ConfigError(
+            f"--scene {settings.scenes} holds {len(paths)} scenes: record one scene (a scene folder or mesh file)"
+        )
+    settings = replace(settings, scenes=str(paths[0]))
     agents = [
         make_agent(value if kind == "checkpoint" else None, value if kind == "agent" else None, hardware)
         for kind, value in methods
@@ -346,10 +317,8 @@ def record(
                 camera = replace(env_config.sim.camera, width=config.resolution, height=config.resolution)
                 env_config = replace(env_config, sim=replace(env_config.sim, camera=camera))
             observer = recording.observer(label, bonus, encoder, agent if bonus is not None else None)
-            result = evaluate(
-                agent, paths[0], episodes, seed, env_config, progress=progress, episode_steps=steps, observer=observer
-            )
-            summary["methods"][label] = result["overall"]
+            result = evaluate(agent, settings, env_config, progress=progress, observer=observer)
+            summary["methods"][label] = to_json(result.overall)
     summary["path"] = str(Path(out))
     summary["bytes"] = Path(out).stat().st_size
     return summary

@@ -8,8 +8,6 @@ and needs only scene/sim data; the episode loop that drives agents lives in
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import cv2
 import numpy as np
 import rerun as rr
@@ -18,27 +16,11 @@ import rerun.blueprint as rrb
 from eme_nav.render.camera import CameraConfig
 from eme_nav.render.renderer import Views
 from eme_nav.scene.mesh import Scene
+from eme_nav.viz.recording_config import MeshDisplayConfig
 from eme_nav.viz.topdown import colorize_ids
 
 # Camera axes (right, down, forward) in the agent's frame (x forward, y left, z up).
 _CAMERA_IN_AGENT = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
-
-
-@dataclass(frozen=True)
-class MeshDisplayConfig:
-    """How the scene mesh is simplified for display (the simulator always uses the full mesh).
-
-    Attributes:
-        max_triangles: above this the mesh is decimated by vertex clustering, so a recording of
-            a large scan stays small (200k unshared triangles with colours and normals are 17 MB
-            raw; aws_small_house's 135k shown triangles compress to 3.4 MB in the file).
-        ceiling_cut: faces whose lowest corner is more than this many metres above the floor
-            are dropped: the ceiling and upper storeys, so the 3D view looks into the rooms.
-            2.0 m is above the 1.25 m camera and below a 2.4 m ceiling.
-    """
-
-    max_triangles: int = 200_000
-    ceiling_cut: float = 2.0
 
 
 def face_colors(scene: Scene) -> np.ndarray:

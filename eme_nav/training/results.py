@@ -1,0 +1,117 @@
+"""What an evaluation measured, as typed records: per episode, per scene and overall (``eval.json``).
+
+:func:`eme_nav.training.evaluate.evaluate` returns an :class:`EvalResult`; ``eme-nav eval``
+prints and writes it, and ``bench explore`` reads its jobs' files back with
+:meth:`EvalResult.read`. The JSON layout is unchanged from the files written before these
+records existed (:mod:`eme_nav.records`), so those still read.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from eme_nav.records import JsonRecord
+from eme_nav.sim.agent import ACTIONS
+
+
+@dataclass(frozen=True)
+class MeanStd:
+    mean: float
+    std: float
+
+    @classmethod
+    def of(cls, values) -> MeanStd:
+        """Mean and (population) standard deviation, rounded to 4 decimals as every results file keeps them."""
+        return cls(round(float(np.mean(values)), 4), round(float(np.std(values)), 4))
+
+
+@dataclass(frozen=True, kw_only=True)
+class Episode:
+    scene: str
+    index: int
+    coverage: float
+    explored_m2: float
+    explorable_m2: float
+    steps: int
+    collisions: int
+    actions: dict[str, int]  # how often each action was taken: a policy that spins shows here
+    screen_in_view: float | None  # with the Noisy-TV: share of steps with the screen in sight
+    # coverage after each step (index 0: after the first view); the results store drops it to stay small
+    curve: list[float] | None = None
+    episode_id: str | None = None  # the habitat episode it started from (--episodes-file); older files lack it
+
+
+@dataclass(frozen=True, kw_only=True)
+class SceneResult:
+    """Coverage ratio and explored m² over a scene's episodes (mean ± std)."""
+
+    coverage: MeanStd
+    explored_m2: MeanStd
+    episodes: int
+
+
+@dataclass(frozen=True, kw_only=True)
+class OverallResult(SceneResult):
+    """Over every episode of every scene, with the share of each action (older files lack it)."""
+
+    action_fractions: dict[str, float] | None = None
+    screen_in_view: MeanStd | None = None  # only with the Noisy-TV screen on
+
+
+@dataclass(frozen=True, kw_only=True)
+class UnnavigableStart:
+    """A habitat episode start off our navigable map: listed, not moved, not run."""
+
+    episode_id: str
+    scene: str
+    position: list[float]
+
+
+@dataclass(frozen=True, kw_only=True)
+class EvalResult(JsonRecord):
+    what = "evaluation result (eval.json)"
+
+    overall: OverallResult
+    per_scene: dict[str, SceneResult]  # keyed by the scene's mesh path
+    episodes: list[Episode] | None = None  # left out of stored benchmark files to keep them small
+    seed: int
+    episodes_per_scene: int | None  # None when habitat's episode starts chose the episodes
+    episode_steps: int
+    noisy_tv: bool
+    # with habitat's episode starts (eval --episodes-file):
+    episode_starts: int | None = None
+    unnavigable_starts: list[UnnavigableStart] | None = None
+    scenes_without_episodes: list[str] | None = None
+    starts_on_other_scenes: dict[str, int] | None = None
+
+    @classmethod
+    def of(cls, episodes: list[Episode], **run) -> EvalResult:
+        """The per-scene and overall summary of ``episodes``; ``run`` holds the run's own fields (seed...)."""
+        scenes = sorted({e.scene for e in episodes})
+        per_scene = {s: _scene_result([e for e in episodes if e.scene == s]) for s in scenes}
+        taken = {name: sum(e.actions[name] for e in episodes) for name in ACTIONS}
+        total = max(1, sum(taken.values()))
+        in_view = [e.screen_in_view for e in episodes if e.screen_in_view is not None]
+        overall = OverallResult(
+            **vars(_scene_result(episodes)),
+            action_fractions={name: round(n / total, 4) for name, n in taken.items()},
+            screen_in_view=MeanStd.of(in_view) if episodes and len(in_view) == len(episodes) else None,
+        )
+        return cls(overall=overall, per_scene=per_scene, episodes=episodes, **run)
+
+    def coverage_by_scene(self) -> dict[str, float]:
+        """Each scene's mean coverage ratio, keyed by its mesh path."""
+        return {scene: r.coverage.mean for scene, r in self.per_scene.items()}
+
+    def without_episodes(self) -> EvalResult:
+        return replace(self, episodes=None)
+
+
+def _scene_result(episodes: list[Episode]) -> SceneResult:
+    return SceneResult(
+        coverage=MeanStd.of([e.coverage for e in episodes]),
+        explored_m2=MeanStd.of([e.explored_m2 for e in episodes]),
+        episodes=len(episodes),
+    )
