@@ -78,6 +78,21 @@ def test_variance_correction_recovers_the_gap_of_expected_rewards():
         assert naive > abs(mu_i - mu_j) + 0.1
 
 
+def test_the_reward_gap_skips_the_ensemble_only_where_the_rewards_of_a_pair_are_equal(seen):
+    bonus = eme()
+    x = seen[:32]
+    logits = torch.randn(32, 3, generator=torch.Generator().manual_seed(0))
+    perm = torch.randperm(32, generator=torch.Generator().manual_seed(1))
+    r = torch.zeros(32)
+    r[[3, 9, 20]] = torch.tensor([1.0, 0.5, 1.0])  # a sparse reward: most pairs have equal rewards
+    zeta = bonus.rewards.zeta(x, logits)
+    full = reward_gap(r, r[perm], zeta, zeta[perm])  # the ensemble on every state
+    with torch.no_grad():
+        assert torch.allclose(bonus.pair_reward_gap(x, r, logits, perm), full, atol=1e-6)
+        assert (full[r == r[perm]] == 0).all() and (full[r != r[perm]] > 0).all()
+        assert (bonus.pair_reward_gap(x, torch.zeros(32), logits, perm) == 0).all()  # reward-free: no pass at all
+
+
 def test_eq9_loss_decreases_on_a_fixed_batch(seen):
     bonus = eme(lr=3e-4)
     x, nx, r = seen[:64], seen[64:128], torch.zeros(64)

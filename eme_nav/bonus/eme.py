@@ -262,15 +262,30 @@ class EME(LearnedBonus):
         """Eq. 9's regression target for the pairs (i, perm[i]) and its three parts, without gradient."""
         cfg = self.config
         with torch.no_grad():
-            zeta = self.rewards.zeta(x, logits)
             z_target = self.target(nx)
             live = ~(terminated | terminated[perm])
             parts = {
-                "reward_gap": reward_gap(r, r[perm], zeta, zeta[perm]),
+                "reward_gap": self.pair_reward_gap(x, r, logits, perm),
                 "bootstrap": cfg.gamma * live * l1_distance(z_target, z_target[perm]),
                 "kl": cfg.gamma * policy_kl(logits, logits[perm]),
             }
         return {"target": parts["reward_gap"] + parts["bootstrap"] + parts["kl"], **parts}
+
+    def pair_reward_gap(
+        self, x: torch.Tensor, r: torch.Tensor, logits: torch.Tensor, perm: torch.Tensor
+    ) -> torch.Tensor:
+        """Eq. 9's reward gap of the pairs (i, perm[i]), with zeta evaluated only on the states of pairs whose
+        rewards differ: where r_i = r_j the gap is 0 whatever zeta is (zeta >= 0), so a reward-free run, or a
+        sparse reward's many equal pairs, skips the ensemble's pass (the costliest part of the target)."""
+        differ = r != r[perm]
+        gap = torch.zeros_like(r)
+        if not differ.any():
+            return gap
+        rows = torch.unique(torch.cat([differ.nonzero().squeeze(1), perm[differ]]))
+        zeta = torch.zeros_like(r)
+        zeta[rows] = self.rewards.zeta(x[rows], logits[rows]).to(r.dtype)
+        gap[differ] = reward_gap(r[differ], r[perm][differ], zeta[differ], zeta[perm][differ])
+        return gap
 
     def metric_loss(self, x: torch.Tensor, target: torch.Tensor, perm: torch.Tensor) -> torch.Tensor:
         """Eq. 9: the squared error of ``d_E(s_i, s_perm[i])`` against its target."""

@@ -58,6 +58,13 @@ class RolloutReplay:
         else:
             self.chunks[self.next_slot] = chunk
             self.next_slot = (self.next_slot + 1) % slots
+        self._index()
+
+    def _index(self) -> None:
+        """Every chunk's per-transition fields concatenated in chunk order, so that a sample gathers each
+        with one operation rather than one per chunk (the frames stay in their chunks)."""
+        stored = [k for k in self.chunks[0] if k != "frames"]
+        self._flat = {k: torch.cat([c[k] for c in self.chunks]) for k in stored}
 
     def sample(self, size: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
         """``size`` transitions drawn uniformly with replacement: ``x``, ``next_x`` (float32, the
@@ -68,19 +75,25 @@ class RolloutReplay:
         sizes = torch.tensor([len(c["successor"]) for c in self.chunks])
         flat = torch.randint(0, int(sizes.sum()), (size,), generator=generator)
         which = torch.bucketize(flat, sizes.cumsum(0), right=True)
+        order = torch.sort(which, stable=True).indices  # grouped by rollout, in draw order within one
+        flat, which = flat[order], which[order]
         starts = sizes.cumsum(0) - sizes
-        stored = [k for k in self.chunks[0] if k not in ("frames", "successor")]
-        parts: dict[str, list[torch.Tensor]] = {k: [] for k in ("x", "next_x", *stored)}
-        for c in torch.unique(which).tolist():
-            chunk = self.chunks[c]
-            rows = (flat[which == c] - starts[c]).to(chunk["successor"].device)
-            parts["x"].append(chunk["frames"][rows])
-            parts["next_x"].append(chunk["frames"][chunk["successor"][rows]])
-            for k in stored:
-                parts[k].append(chunk[k][rows])
-        out = {k: torch.cat(v) for k, v in parts.items()}
-        for k in ("x", "next_x"):
-            out[k] = out[k].float().contiguous(memory_format=torch.channels_last)
+        device = self._flat["successor"].device
+        rows = (flat - starts[which]).to(device)
+        successors = self._flat["successor"][flat.to(device)]
+        x, next_x = [], []
+        counts = torch.bincount(which, minlength=len(self.chunks)).tolist()
+        begin = 0
+        for c, count in enumerate(counts):  # one gather per rollout drawn: its frames and its successors'
+            if count:
+                mine = slice(begin, begin + count)
+                both = self.chunks[c]["frames"][torch.cat([rows[mine], successors[mine]])]
+                x.append(both[:count])
+                next_x.append(both[count:])
+                begin += count
+        out = {k: v[flat.to(device)] for k, v in self._flat.items() if k != "successor"}
+        for k, frames in (("x", x), ("next_x", next_x)):
+            out[k] = torch.cat(frames).float().contiguous(memory_format=torch.channels_last)
         return out
 
     def state_dict(self) -> dict:
@@ -89,3 +102,5 @@ class RolloutReplay:
     def load_state_dict(self, state: dict, device: torch.device | None = None) -> None:
         self.capacity, self.next_slot = int(state["capacity"]), int(state["next_slot"])
         self.chunks = [{k: v.to(device) if device is not None else v for k, v in c.items()} for c in state["chunks"]]
+        if self.chunks:
+            self._index()

@@ -150,6 +150,18 @@ def native_bf16(device: torch.device) -> bool:
         return " amx_bf16" in flags or " avx512_bf16" in flags
 
 
+def cpu_seconds() -> float:
+    """CPU time this process has used so far, every thread of it (user + system)."""
+    t = os.times()
+    return t.user + t.system
+
+
+def cores_busy(cpu: float, wall: float, cores: int | None = None) -> float:
+    """The share of the process's cores kept busy: ``cpu`` seconds of CPU over ``wall`` seconds on ``cores``
+    cores (default: those it may run on); 1 is every core busy all the time."""
+    return cpu / max(wall, 1e-9) / (cores or available_cores())
+
+
 class CoreMeter:
     """How many cores other processes kept busy since the last reading.
 

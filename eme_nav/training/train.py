@@ -35,7 +35,7 @@ from eme_nav.env.vector import ExploreVectorEnv
 from eme_nav.errors import ConfigError, DistributedError, EmeNavError, TrainingInterrupted
 from eme_nav.rl.distributed import Group, RolloutTracker, join, rank_device, split_for_rank, stopped_by_launcher
 from eme_nav.rl.encoder import EncoderConfig
-from eme_nav.rl.hardware import CoreMeter, Hardware, adam, place, torch_threads
+from eme_nav.rl.hardware import CoreMeter, Hardware, adam, cores_busy, cpu_seconds, place, torch_threads
 from eme_nav.rl.normalize import RewardNormalizer
 from eme_nav.rl.policy import ActorCritic
 from eme_nav.rl.ppo import PPOBatch, PPOConfig, compute_gae, minibatch_floor, ppo_update
@@ -231,7 +231,7 @@ def _train(
         with StopOnInterrupt() as stop:
             for update in range(start_update, config.num_updates):
                 # 1. roll out with the current policy
-                t_roll = time.perf_counter()
+                t_roll, cpu_roll = time.perf_counter(), cpu_seconds()
                 rollout.time_env = rollout.time_policy = 0.0
                 meter.busy_elsewhere()  # from here: what else ran during the rollout
                 with torch_threads(hardware.rollout_threads):
@@ -245,10 +245,13 @@ def _train(
                 filled = storage.filled()
                 threads = hardware.learner_threads(meter.busy_elsewhere())
                 group.take_reduce_seconds()
+                cpu_learn = cpu_seconds()
                 # 2. bonus -> normalise -> GAE -> PPO -> train the bonus
                 with torch_threads(threads):
                     learned = _learn(config, learner, filled, last_value, update, group, device)
-                learned["times"]["rollout_s"] = learned["times"].pop("start") - t_roll
+                times = learned["times"]
+                times["rollout_s"] = times.pop("start") - t_roll
+                times["cpu_rollout_s"], times["cpu_learn_s"] = cpu_learn - cpu_roll, cpu_seconds() - cpu_learn
                 # 3. what every rank saw, on rank 0: finished episodes, the bonus, Ctrl-C (any rank's stops all)
                 seen = group.gather({"finished": finished, "coverage_now": float(np.mean(info["coverage"])),
                                      "bonus_raw_mean": learned["raw_bonus"].mean().item(), "stop": stop.requested,
@@ -257,7 +260,7 @@ def _train(
                 collected = sum(rank["steps"] for rank in seen) * config.env.num_envs
                 global_step += collected
                 bar.update(collected)
-                sps = (global_step - steps0) / (learned["times"]["end"] - t0)
+                sps = (global_step - steps0) / (times["end"] - t0)
                 row = _metrics_row(config, update, global_step, sps, seen, filled, learned, rollout, threads, group,
                                    tracker)  # fmt: skip
                 if log is not None:
@@ -514,6 +517,7 @@ def _metrics_row(
         "time_ppo_s": round(times["ppo_s"], 3),
         "time_bonus_update_s": round(times["bonus_update_s"], 3),
         "torch_threads": threads,
+        **_cores_busy(times),
     }
     if group.distributed:
         row.update(ranks=config.distributed.ranks, time_allreduce_s=round(times["allreduce_s"], 3))
@@ -522,6 +526,17 @@ def _metrics_row(
         preempted = sum(rank["steps"] < config.ppo.num_steps for rank in seen)
         row.update(steps_collected=collected, ranks_preempted=preempted)
     return row
+
+
+def _cores_busy(times: dict) -> dict[str, float]:
+    """The share of the cores this process kept busy in the rollout, in learning, and over the update."""
+    learn_s = times["bonus_compute_s"] + times["ppo_s"] + times["bonus_update_s"]
+    cpu = times["cpu_rollout_s"] + times["cpu_learn_s"]
+    return {
+        "cores_busy_rollout": round(cores_busy(times["cpu_rollout_s"], times["rollout_s"]), 3),
+        "cores_busy_learn": round(cores_busy(times["cpu_learn_s"], learn_s), 3),
+        "cores_busy": round(cores_busy(cpu, times["rollout_s"] + learn_s), 3),
+    }
 
 
 def _checkpoint(
