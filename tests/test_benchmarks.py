@@ -45,7 +45,7 @@ def test_bench_train_reports_every_phase_of_every_variant(trained):
         assert set(phases) == set(PHASES.values())
         assert phases["rollout_env"] > 0 and phases["rollout_policy"] > 0 and phases["ppo_update"] > 0
         assert (phases["bonus_update"] > 0) is (v["bonus"] == "eme"), v  # plain PPO learns no bonus
-        assert v["seconds_per_update_total"] == pytest.approx(sum(phases.values()), abs=1e-3)
+        assert v["seconds_per_update_total"] >= sum(phases.values()) - 5e-3  # the update's wall time, in turn
         assert 0 < v["learner_share"] < 1 and v["ppo_update_gflop_per_s"] > 0
         h = v["hardware"]
         assert h["device"] == "cpu" and h["precision"] == "fp32" and h["rollout_threads"] == 1
@@ -56,7 +56,31 @@ def test_bench_train_reports_every_phase_of_every_variant(trained):
     assert v[0]["cost_vs_ppo"] == v[2]["cost_vs_ppo"] == 1.0  # PPO against itself
     for eme, ppo in ((v[1], v[0]), (v[3], v[2])):  # each bonus against PPO under its own thread policy
         assert eme["cost_vs_ppo"] == round(eme["seconds_per_update_total"] / ppo["seconds_per_update_total"], 3)
-    assert r["ppo_update_gflop"] > 0
+    assert r["ppo_update_gflop"] > 0 and r["fp32_peak_gflop_per_s"] > 0
+    for row in v:  # the update against the peak measured in the same run, and how busy the cores were
+        assert row["ppo_update_x_peak"] == pytest.approx(
+            row["ppo_update_gflop_per_s"] / r["fp32_peak_gflop_per_s"], 1e-2
+        )
+        assert all(0 < row[k] <= 1.05 for k in ("cores_busy", "cores_busy_rollout", "cores_busy_learn")), row
+    assert fixed["cores_busy_learn"] < 0.75  # one learner thread of two cores
+
+
+def test_bench_train_measures_overlap_beside_the_updates_in_turn():
+    r = bench_train(
+        TrainConfig(env=EnvSettings(scenes="scenes/train/train_000", num_envs=2, resolution=36)),
+        updates=1,
+        rounds=1,
+        bonuses=("none",),
+        hardware=Hardware(device="cpu"),
+        with_overlap=True,
+    )
+    turn, beside = r["variants"]
+    assert (turn["name"], beside["name"], beside["overlap"]) == ("none", "none+overlap", True)
+    assert beside["cost_vs_ppo"] == 1.0  # against PPO with the same overlap
+    # beside the update the rollout's seconds were spent during the last update: the wall time is less than the sum
+    assert beside["seconds_per_update_total"] < sum(beside["seconds_per_update"].values())
+    assert beside["cores_busy_rollout"] != beside["cores_busy_rollout"] and 0 < beside["cores_busy"] <= 1.05  # NaN
+    assert "| PPO, overlap |" in r["table"] and "| — / — /" in r["table"]
 
 
 def test_bench_train_table_shows_the_numbers_it_returns(trained):
@@ -69,6 +93,8 @@ def test_bench_train_table_shows_the_numbers_it_returns(trained):
         threads = f"{v['hardware']['rollout_threads']}/{v['hardware']['torch_threads']} ({v['learner_threads_used']:g})"
         assert row[:4] == [label, "fp32", threads, f"{v['sps']:.0f}"]
         assert row[10] == f"{v['seconds_per_update']['bonus_update']:.3f}"
+        assert row[11] == f"{v['ppo_update_gflop_per_s']:.1f} ({v['ppo_update_x_peak']:.2f}x)"
+        assert row[13] == f"{v['cores_busy_rollout']:.0%} / {v['cores_busy_learn']:.0%} / {v['cores_busy']:.0%}"
     assert len(rows) == 2 + len(r["variants"])
     assert "1 busy process beside it" in r["table"] and "(seconds per 256-step update;" in r["table"]
 

@@ -41,7 +41,13 @@ from eme_nav.training.train import bonus_spec, build_policy, encoder_config, tra
 HOUSE, TEST_HOUSE = "scenes/train/train_000", "scenes/test/test_000"
 ROLLOUT = 2 * 16  # steps per update: 2 envs x 16 steps
 ONE_THREAD = Hardware(device="cpu", torch_threads=1)  # bit-identical reruns whatever else runs on the machine
-TIMING = ("sps", "torch_threads")  # with the time_* columns: how fast, not what was learned
+TIMING = (
+    "sps",
+    "torch_threads",
+    "cores_busy",
+    "cores_busy_rollout",
+    "cores_busy_learn",
+)  # how fast, not what was learned
 
 
 def tiny(method: str, updates: int, recurrent: bool = False, env=None, bonus=None, run=None) -> TrainConfig:

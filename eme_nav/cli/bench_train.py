@@ -28,6 +28,7 @@ def run(args) -> int:
         precisions=tuple(args.precisions) if args.precisions else None,
         thread_policies=policies,
         background_load=args.background_load,
+        with_overlap=args.with_overlap,
     )
     print(json.dumps(result, indent=2) if args.json else result["table"])
     return 0
@@ -54,6 +55,11 @@ def add_parser(commands) -> None:
         default=0,
         metavar="K",
         help="K busy processes beside the measurement (the machine under load)",
+    )
+    bt.add_argument(
+        "--with-overlap",
+        action="store_true",
+        help="measure every variant also with --overlap (the next rollout collected beside the update)",
     )
     bt.add_argument("--json", action="store_true", help="print the result as JSON instead of a table")
     add_hardware_args(bt)

@@ -22,7 +22,7 @@ from torch.func import functional_call, stack_module_state
 from torch.utils.flop_counter import FlopCounterMode
 
 from eme_nav.bonus.eme import RewardEnsemble
-from eme_nav.jobs.timing import interleaved
+from eme_nav.jobs.timing import interleaved, matmul, matmul_gflop_per_s
 from eme_nav.rl.encoder import EncoderConfig, decode_observations, pack_observations
 from eme_nav.rl.hardware import CoreMeter, Hardware, adam, place, torch_threads
 from eme_nav.rl.policy import ActorCritic
@@ -196,12 +196,7 @@ def _observation_decode(device: torch.device, size: int, envs: int) -> _Runs:
 
 def _matmul(device: torch.device) -> _Runs:
     """A large float32 matrix product: the machine's practical peak."""
-    big = torch.rand(2048, 2048, device=device)
-
-    def matmul() -> None:
-        torch.matmul(big, big)
-
-    return {"matmul": matmul}
+    return {"matmul": matmul(device)}
 
 
 def _measure(threads: int, runs: _Runs, seconds: float) -> dict[str, Any]:
@@ -267,8 +262,8 @@ def bench_learner(
     flops = _minibatch_flops(device, actions, size, minibatch)
     for v in measured[next(iter(groups))]["variants"].values():
         v["gflop_per_s"] = round(flops / 1e9 / (v["ms"] / 1000), 1)
-    matmul = measured[list(groups)[-1]]["variants"]["matmul"]
-    matmul["gflop_per_s"] = round(2 * 2048**3 / 1e9 / (matmul["ms"] / 1000), 1)
+    product = measured[list(groups)[-1]]["variants"]["matmul"]
+    product["gflop_per_s"] = matmul_gflop_per_s(1000 / product["ms"])
     result["table"] = _table(result)
     return result
 

@@ -21,6 +21,7 @@ import torch
 from gymnasium import spaces
 
 from eme_nav.env.vector import ExploreVectorEnv
+from eme_nav.jobs.timing import fp32_peak_gflop_per_s
 from eme_nav.rl.hardware import Hardware, available_cores
 from eme_nav.rl.storage import channels_last_zeros
 from eme_nav.training.config import TrainConfig
@@ -35,20 +36,24 @@ PHASES = {  # metrics column -> name in the report
     "time_bonus_update_s": "bonus_update",
 }
 LEARNER_PHASES = ("rollout_policy", "bonus_compute", "ppo_update", "bonus_update")
+CORES = ("cores_busy", "cores_busy_rollout", "cores_busy_learn")  # metrics columns: the share of the cores busy
 
 
 @dataclass(frozen=True)
 class Variant:
-    """One measured configuration: a bonus under a hardware setting."""
+    """One measured configuration: a bonus under a hardware setting, its rollouts in turn with the updates or
+    (``overlap``) beside them."""
 
     bonus: str
     hardware: Hardware
+    overlap: bool = False
 
     def name(self, several_settings: bool) -> str:
+        name = self.bonus + ("+overlap" if self.overlap else "")
         if not several_settings:
-            return self.bonus
+            return name
         h = self.hardware
-        return f"{self.bonus}@{h.precision},r{h.rollout_threads}/u{h.torch_threads or 'auto'}"
+        return f"{name}@{h.precision},r{h.rollout_threads}/u{h.torch_threads or 'auto'}"
 
 
 def ppo_update_flops(config: TrainConfig, num_actions: int) -> float:
@@ -109,7 +114,7 @@ def _timed_updates(config: TrainConfig, variant: Variant, total_steps: int) -> l
         cfg = replace(
             config,
             bonus=replace(config.bonus, name=variant.bonus),
-            run=replace(config.run, total_steps=total_steps),
+            run=replace(config.run, total_steps=total_steps, overlap=variant.overlap),
         )
         train(cfg, tmp, progress=False, hardware=variant.hardware)
         return read_metrics(tmp)[1:]
@@ -122,21 +127,27 @@ def _time_rounds(
     variants: list[tuple[str, Variant]],
     rounds: int,
     run_steps: int,
-) -> tuple[float, dict[str, dict[str, float]], dict[str, list[int]]]:
+) -> tuple[float, dict[str, dict[str, float]], dict[str, list[int]], dict[str, dict[str, float]]]:
     """Seconds summed over ``rounds`` rounds: of the environment alone stepping through ``actions``, and of each
     named variant's phases in the timed updates of a ``run_steps``-step run; with the learner threads each of
-    those updates used."""
+    those updates used and the mean share of the cores they kept busy."""
     env_seconds = 0.0
-    phase_seconds = {name: dict.fromkeys(PHASES.values(), 0.0) for name, _ in variants}
+    phase_seconds = {name: dict.fromkeys([*PHASES.values(), "update"], 0.0) for name, _ in variants}
     threads_used: dict[str, list[int]] = {name: [] for name, _ in variants}
+    busy: dict[str, dict[str, list[float]]] = {name: {k: [] for k in CORES} for name, _ in variants}
     for _ in range(rounds):  # as many steps as a run's timed updates, episode resets included
         env_seconds += _env_seconds(vec, actions)
         for name, variant in variants:
             for row in _timed_updates(config, variant, run_steps):
                 for column, phase in PHASES.items():
                     phase_seconds[name][phase] += float(row[column])
+                phase_seconds[name]["update"] += float(row["time_update_s"])
                 threads_used[name].append(int(row["torch_threads"]))
-    return env_seconds, phase_seconds, threads_used
+                for k in CORES:
+                    busy[name][k].append(float(row[k]))
+    # NaN where a variant's rollout and learning shared the time (--overlap): only the whole update's share is known
+    cores = {name: {k: round(float(np.mean(v)), 3) for k, v in b.items()} for name, b in busy.items()}
+    return env_seconds, phase_seconds, threads_used, cores
 
 
 def _variant_row(
@@ -147,13 +158,16 @@ def _variant_row(
     per_update: int,
     env_per_update: float,
     flops: float,
+    peak: float,
+    cores: dict[str, float],
 ) -> dict[str, Any]:
     """A variant's report from its mean seconds per update in each phase."""
-    total = sum(seconds.values())
+    total = seconds.pop("update")  # the update's wall time: with --overlap less than its phases' sum
     learner = sum(seconds[k] for k in LEARNER_PHASES)
     return {
         "name": name,
         "bonus": variant.bonus,
+        "overlap": variant.overlap,
         "hardware": variant.hardware.describe(),
         "learner_threads_used": round(float(np.mean(threads_used)), 2),
         "sps": round(per_update / total, 1),
@@ -162,13 +176,21 @@ def _variant_row(
         "seconds_per_update_total": round(total, 4),
         "learner_share": round(learner / total, 3),
         "ppo_update_gflop_per_s": round(flops / 1e9 / seconds["ppo_update"], 1),
+        "ppo_update_x_peak": round(flops / 1e9 / seconds["ppo_update"] / peak, 3),
+        **cores,
     }
 
 
 def _add_cost_vs_ppo(rows: list[dict[str, Any]], variants: list[Variant]) -> None:
-    """Each row's seconds per update against plain PPO's under the same hardware setting (None without one)."""
+    """Each row's seconds per update against plain PPO's under the same hardware setting and the same overlap
+    (None without one)."""
     for r, v in zip(rows, variants):
-        ppo = next((q for q, w in zip(rows, variants) if w.bonus == "none" and w.hardware == v.hardware), None)
+        same = (
+            q
+            for q, w in zip(rows, variants)
+            if w.bonus == "none" and (w.hardware, w.overlap) == (v.hardware, v.overlap)
+        )
+        ppo = next(same, None)
         r["cost_vs_ppo"] = round(r["seconds_per_update_total"] / ppo["seconds_per_update_total"], 3) if ppo else None
 
 
@@ -181,18 +203,23 @@ def bench_train(
     precisions: tuple[str, ...] | None = None,
     thread_policies: tuple[tuple[int, int | None], ...] | None = None,
     background_load: int = 0,
+    with_overlap: bool = False,
 ) -> dict:
     """Steps/s and seconds per phase of every variant of the training ``config`` (its scenes,
     envs, resolution, policy and PPO settings), with the environment alone as the yardstick.
 
     Variants are every bonus under every precision in ``precisions`` and every ``(rollout
     threads, learner threads)`` pair in ``thread_policies`` (both default to ``hardware``'s;
-    learner threads ``None``: the automatic choice). A variant's learner threads are reported
-    as the mean count its updates used.
+    learner threads ``None``: the automatic choice), each also with ``--overlap`` when
+    ``with_overlap``. A variant's learner threads are reported as the mean count its updates
+    used; its seconds per update are the updates' wall time (rollout and learning, which
+    ``--overlap`` runs side by side), beside each phase's own seconds.
     """
     scenes, envs, seed = config.env.scenes, config.env.num_envs, config.run.seed
     settings = _hardware_settings(hardware, precisions, thread_policies)
-    variants = [Variant(b, h) for h in settings for b in bonuses]
+    variants = [
+        Variant(b, h, o) for h in settings for o in ((False, True) if with_overlap else (False,)) for b in bonuses
+    ]
     names = [v.name(len(settings) > 1) for v in variants]
     per_update = envs * config.ppo.num_steps
     vec = ExploreVectorEnv(envs, scenes, config.env_config(), data_root=config.env.data_root)
@@ -202,14 +229,19 @@ def bench_train(
     named = list(zip(names, variants))
     run_steps = (updates + 1) * per_update  # the first update warms up
     with _busy_processes(background_load):
-        env_seconds, phase_seconds, threads_used = _time_rounds(vec, actions, config, named, rounds, run_steps)
+        env_seconds, phase_seconds, threads_used, cores = _time_rounds(vec, actions, config, named, rounds, run_steps)
+        # the peak on the learner threads the first variant used, under the same load, in the same run
+        peak = fp32_peak_gflop_per_s(hardware.torch_device(), round(float(np.mean(threads_used[names[0]]))))
     timed_updates = rounds * updates
     env_per_update = env_seconds / timed_updates
     action_space = vec.single_action_space
     assert isinstance(action_space, spaces.Discrete)
     flops = ppo_update_flops(config, int(action_space.n))
     seconds = {name: {k: v / timed_updates for k, v in phase_seconds[name].items()} for name in names}
-    rows_out = [_variant_row(v, n, seconds[n], threads_used[n], per_update, env_per_update, flops) for n, v in named]
+    rows_out = [
+        _variant_row(v, n, seconds[n], threads_used[n], per_update, env_per_update, flops, peak, cores[n])
+        for n, v in named
+    ]
     _add_cost_vs_ppo(rows_out, variants)  # each variant against plain PPO under the same setting
     result = {
         "scenes": scenes,
@@ -220,15 +252,21 @@ def bench_train(
         "updates_per_round": updates,
         "rounds": rounds,
         "background_load": background_load,
+        "overlap_measured": with_overlap,
         "cores": available_cores(),
         "torch": torch.__version__,
         "env_only": {"sps": round(per_update / env_per_update, 1), "seconds_per_update": round(env_per_update, 4)},
         "ppo_update_gflop": round(flops / 1e9, 2),
+        "fp32_peak_gflop_per_s": peak,
         "variants": rows_out,
         "sps": {"env_only": round(per_update / env_per_update, 1), **{r["name"]: r["sps"] for r in rows_out}},
     }
     result["table"] = _table(result)
     return result
+
+
+def _share(value: float) -> str:
+    return "—" if value != value else f"{value:.0%}"  # NaN: not measured apart (--overlap)
 
 
 def _table(r: dict) -> str:
@@ -246,24 +284,27 @@ def _table(r: dict) -> str:
             else ""
         ),
         "| variant | precision | threads: rollout/learner (used) | steps/s | x env-only | cost vs PPO | rollout env s "
-        "| rollout policy s | bonus compute s | PPO update s | bonus update s | PPO GFLOP/s | learner share |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| rollout policy s | bonus compute s | PPO update s | bonus update s | PPO GFLOP/s (x peak) | learner share "
+        "| cores busy: rollout / learning / all |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         f"| env only (random actions) | | | {r['env_only']['sps']:.0f} | 1.00 | "
-        f"| {r['env_only']['seconds_per_update']:.3f} | | | | | | |",
+        f"| {r['env_only']['seconds_per_update']:.3f} | | | | | | | |",
     ]
     for v in r["variants"]:
         s, h = v["seconds_per_update"], v["hardware"]
-        label = "PPO" if v["bonus"] == "none" else f"PPO + {v['bonus']}"
+        label = ("PPO" if v["bonus"] == "none" else f"PPO + {v['bonus']}") + (", overlap" if v["overlap"] else "")
         cost = f"{v['cost_vs_ppo']:.2f}x" if v["cost_vs_ppo"] else "—"
         lines.append(
             f"| {label} | {h['precision']} | {h['rollout_threads']}/{h['torch_threads']} "
             f"({v['learner_threads_used']:g}) | {v['sps']:.0f} | "
             f"{v['x_env_only']:.2f} | {cost} | {s['rollout_env']:.3f} | {s['rollout_policy']:.3f} | "
             f"{s['bonus_compute']:.3f} | {s['ppo_update']:.3f} | {s['bonus_update']:.3f} | "
-            f"{v['ppo_update_gflop_per_s']:.1f} | {v['learner_share']:.0%} |"
+            f"{v['ppo_update_gflop_per_s']:.1f} ({v['ppo_update_x_peak']:.2f}x) | {v['learner_share']:.0%} | "
+            f"{_share(v['cores_busy_rollout'])} / {_share(v['cores_busy_learn'])} / {_share(v['cores_busy'])} |"
         )
     lines.append(
         f"(seconds per {r['envs'] * r['rollout_steps']:,}-step update; the PPO update is "
-        f"{r['ppo_update_gflop']} GFLOP, counted by torch's FlopCounterMode)"
+        f"{r['ppo_update_gflop']} GFLOP, counted by torch's FlopCounterMode; the machine's float32 peak, a "
+        f"2048 x 2048 matrix product measured in the same run, {r['fp32_peak_gflop_per_s']:.0f} GFLOP/s)"
     )
     return "\n".join(lines)

@@ -7,6 +7,11 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+import torch
+
+from eme_nav.rl.hardware import torch_threads
+
+MATMUL = 2048  # the square float32 matrix product whose rate is the machine's practical peak
 
 
 def rss_mb() -> float:
@@ -38,3 +43,23 @@ def interleaved(runs: dict[str, Callable[[], None]], seconds: float, rounds: int
                     break
             rates[name].append(calls / (now - start))
     return {name: float(np.median(r)) for name, r in rates.items()}
+
+
+def matmul(device: torch.device) -> Callable[[], None]:
+    """One ``MATMUL`` x ``MATMUL`` float32 matrix product on ``device``."""
+    big = torch.rand(MATMUL, MATMUL, device=device)
+
+    def product() -> None:
+        torch.matmul(big, big)
+
+    return product
+
+
+def matmul_gflop_per_s(calls_per_s: float) -> float:
+    return round(2 * MATMUL**3 / 1e9 * calls_per_s, 1)
+
+
+def fp32_peak_gflop_per_s(device: torch.device, threads: int, seconds: float = 2.0) -> float:
+    """The machine's practical float32 peak on ``threads`` threads: a large matrix product's GFLOP/s."""
+    with torch_threads(threads):
+        return matmul_gflop_per_s(interleaved({"matmul": matmul(device)}, seconds)["matmul"])

@@ -111,12 +111,19 @@ class BonusSettings:
 
 @dataclass(frozen=True)
 class RunSettings:
-    """How long, from which seed, and what the run folder keeps."""
+    """How long, from which seed, how rollouts and updates take turns, and what the run folder keeps."""
 
     total_steps: int = setting(
         100_000, flag="--total-steps", deprecated=("--steps",), help="environment steps over all envs and ranks"
     )
     seed: int = setting(0, flag="--seed", help="seeds the networks, the action draws and the environments")
+    overlap: bool = setting(
+        False,
+        flag="--overlap",
+        help="collect the next rollout, with the policy as it was before the update, while the update runs (a "
+        "one-update policy lag, as in Sample Factory and APPO; PPO's ratio and EME's KL use the acting policy's "
+        "stored log-probabilities and logits); one process only, off by default (docs/benchmarks.md)",
+    )
     checkpoint_every: int = setting(10, flag="--checkpoint-every", help="updates between checkpoints")
     keep_checkpoints: tuple[int, ...] = setting(
         (),
@@ -175,6 +182,12 @@ class TrainConfig:
             )
         if env.num_envs < 1:
             raise ConfigError(f"must be >= 1, got {env.num_envs}", "num_envs")
+        if run.overlap and self.distributed.ranks > 1:
+            raise ConfigError(
+                "is for one process: under torchrun each rank's rollout must end with the others' for DD-PPO's "
+                "preemption and all-reduces; leave --overlap out",
+                "overlap",
+            )
         if run.checkpoint_every < 1:
             raise ConfigError(f"must be >= 1, got {run.checkpoint_every}", "checkpoint_every")
         rollout = self.distributed.ranks * env.num_envs * self.ppo.num_steps

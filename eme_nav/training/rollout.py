@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+import threading
 import time
 from collections.abc import Callable
 
@@ -10,6 +12,7 @@ import torch
 
 from eme_nav.env.vector import ExploreVectorEnv
 from eme_nav.rl.encoder import EncoderConfig, decode_observations, pack_observations
+from eme_nav.rl.hardware import cpu_seconds, torch_threads
 from eme_nav.rl.policy import ActorCritic
 from eme_nav.rl.storage import RolloutStorage
 
@@ -113,3 +116,111 @@ class Rollout:
         last_value = last_value.float().cpu()
         self.time_policy += clock() - start
         return finished, info, last_value
+
+
+class BackgroundRollout:
+    """One rollout collected on a thread while the main thread learns (``--overlap``).
+
+    ``policy`` is the acting copy, which the learner does not touch until :meth:`result` has
+    returned; ``generator`` is the rollout's own (the learner's draws its minibatches meanwhile).
+    The ray caster and torch release the GIL, so the two share the cores. ``seconds``: the
+    rollout's own wall time; ``times``: its environment and policy seconds."""
+
+    def __init__(
+        self,
+        rollout: Rollout,
+        policy: ActorCritic,
+        storage: RolloutStorage,
+        generator: torch.Generator,
+    ):
+        self._abandoned = False
+        self._outcome: tuple | None = None
+        self._error: BaseException | None = None
+        self.started = time.perf_counter()
+        self.seconds = 0.0
+        self.times = (0.0, 0.0)
+
+        def collect() -> None:
+            rollout.time_env = rollout.time_policy = 0.0
+            try:
+                with torch.no_grad():
+                    self._outcome = rollout.collect(policy, storage, generator, stop=self._should_stop)
+            except BaseException as exc:  # raised again in the main thread by result()
+                self._error = exc
+            self.seconds = time.perf_counter() - self.started
+            self.times = (rollout.time_env, rollout.time_policy)
+
+        self._thread = threading.Thread(target=collect, name="rollout", daemon=True)
+        self._thread.start()
+
+    def _should_stop(self, steps: int) -> bool:
+        return self._abandoned
+
+    def result(self) -> tuple:
+        """The rollout's ``(finished episodes, last info, V(last obs))``, once it has ended."""
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        assert self._outcome is not None
+        return self._outcome
+
+    def abandon(self) -> None:
+        """End the rollout after its current step and wait for it (the run stops; it is not learned from)."""
+        self._abandoned = True
+        self._thread.join()
+
+
+class Rollouts:
+    """Where each update's rollout comes from: collected when :meth:`take` asks, or, with ``overlap``,
+    collected beside the last update (:meth:`start_next`) into a second storage by a copy of the policy
+    from before that update; the two storages take turns, so the one learned from is never written."""
+
+    def __init__(
+        self,
+        rollout: Rollout,
+        policy: ActorCritic,
+        storage: Callable[[], RolloutStorage],
+        draws: torch.Generator,
+        threads: int,
+        overlap: bool = False,
+    ):
+        self.rollout, self.draws, self.threads = rollout, draws, threads
+        self.storage = storage()
+        self.spare = storage() if overlap else None
+        self.acting = copy.deepcopy(policy).requires_grad_(False) if overlap else policy
+        self.pending: BackgroundRollout | None = None
+
+    def take(self, stop: Callable[[int], bool]) -> tuple[RolloutStorage, list, dict, torch.Tensor, dict]:
+        """The update's filled rollout, its finished episodes, last info, V(last obs), and its seconds
+        (``cpu_rollout_s`` only when it ran alone)."""
+        if self.pending is None:
+            start, cpu = time.perf_counter(), cpu_seconds()
+            self.rollout.time_env = self.rollout.time_policy = 0.0
+            with torch_threads(self.threads):
+                finished, info, last_value = self.rollout.collect(self.acting, self.storage, self.draws, stop=stop)
+            times = {"rollout_s": time.perf_counter() - start, "cpu_rollout_s": cpu_seconds() - cpu,
+                     "env_s": self.rollout.time_env, "policy_s": self.rollout.time_policy}  # fmt: skip
+        else:
+            finished, info, last_value = self.pending.result()
+            times = {"rollout_s": self.pending.seconds, "env_s": self.pending.times[0],
+                     "policy_s": self.pending.times[1]}  # fmt: skip
+            assert self.spare is not None
+            self.storage, self.spare, self.pending = self.spare, self.storage, None
+        return self.storage.filled(), finished, info, last_value, times
+
+    def start_next(self, policy: ActorCritic) -> None:
+        """With ``overlap``: start collecting the next rollout with ``policy`` as it is now, before its update."""
+        if self.spare is not None:
+            self.acting.load_state_dict(policy.state_dict())
+            self.pending = BackgroundRollout(self.rollout, self.acting, self.spare, self.draws)
+
+    @property
+    def beside(self) -> bool:
+        """A rollout is being collected beside the learner now."""
+        return self.pending is not None
+
+    def abandon(self) -> None:
+        """Stop a rollout in flight (the run stops; it is not learned from)."""
+        if self.pending is not None:
+            self.pending.abandon()
+            self.pending = None

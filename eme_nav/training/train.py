@@ -43,7 +43,7 @@ from eme_nav.rl.storage import RolloutStorage
 from eme_nav.scene.catalog import list_scenes
 from eme_nav.sim.agent import ACTIONS
 from eme_nav.training.config import TrainConfig, changed_settings
-from eme_nav.training.rollout import Rollout
+from eme_nav.training.rollout import Rollout, Rollouts
 from eme_nav.training.run_folder import (
     CHECKPOINT,
     DiskSpaceError,
@@ -216,10 +216,9 @@ def _train(
         state = _open_run(config, out, resume, overwrite, hardware, group, lock)
         envs, learner, start_update, global_step = _build(config, out, state, hardware, device, group)
         _check_space(config, out, learner, start_update, state is not None, group)
-        storage = RolloutStorage(ppo.num_steps, config.env.num_envs, _obs_shape(config), learner.num_actions,
-                                 learner.policy.hidden_size, device=device)  # fmt: skip
         seed = config.run.seed + 7919 * start_update + RANK_SEED * group.rank
         rollout = Rollout(envs, encoder_config(config), seed, hidden=learner.policy.initial_hidden(config.env.num_envs))
+        rollouts = _rollouts(config, rollout, learner, seed, hardware, device)
         tracker = _tracker(config, group)
         log = MetricsLog(out, start_update if state is not None else None) if group.is_main else None
         per_update = config.distributed.ranks * config.env.num_envs * ppo.num_steps
@@ -228,53 +227,53 @@ def _train(
                    disable=not progress or not group.is_main)  # fmt: skip
         t0, steps0, done = time.perf_counter(), global_step, start_update
         meter = CoreMeter()
-        with StopOnInterrupt() as stop:
-            for update in range(start_update, config.num_updates):
-                # 1. roll out with the current policy
-                t_roll, cpu_roll = time.perf_counter(), cpu_seconds()
-                rollout.time_env = rollout.time_policy = 0.0
-                meter.busy_elsewhere()  # from here: what else ran during the rollout
-                with torch_threads(hardware.rollout_threads):
-                    finished, info, last_value = rollout.collect(
-                        learner.policy,
-                        storage,
-                        learner.generator,
-                        stop=lambda steps: tracker.should_stop(update, steps),
+        try:
+            with StopOnInterrupt() as stop:
+                for update in range(start_update, config.num_updates):
+                    t_iter, cpu_iter = time.perf_counter(), cpu_seconds()
+                    # 1. roll out with the current policy (with --overlap: the rollout made beside the last update)
+                    meter.busy_elsewhere()  # from here: what else ran during the rollout
+                    filled, finished, info, last_value, rolled = rollouts.take(
+                        stop=lambda steps: tracker.should_stop(update, steps)
                     )
-                tracker.finished(update)
-                filled = storage.filled()
-                threads = hardware.learner_threads(meter.busy_elsewhere())
-                group.take_reduce_seconds()
-                cpu_learn = cpu_seconds()
-                # 2. bonus -> normalise -> GAE -> PPO -> train the bonus
-                with torch_threads(threads):
-                    learned = _learn(config, learner, filled, last_value, update, group, device)
-                times = learned["times"]
-                times["rollout_s"] = times.pop("start") - t_roll
-                times["cpu_rollout_s"], times["cpu_learn_s"] = cpu_learn - cpu_roll, cpu_seconds() - cpu_learn
-                # 3. what every rank saw, on rank 0: finished episodes, the bonus, Ctrl-C (any rank's stops all)
-                seen = group.gather({"finished": finished, "coverage_now": float(np.mean(info["coverage"])),
-                                     "bonus_raw_mean": learned["raw_bonus"].mean().item(), "stop": stop.requested,
-                                     "steps": filled.num_steps})  # fmt: skip
-                tracker.forget(update)  # every rank is past this update's rollout
-                collected = sum(rank["steps"] for rank in seen) * config.env.num_envs
-                global_step += collected
-                bar.update(collected)
-                sps = (global_step - steps0) / (times["end"] - t0)
-                row = _metrics_row(config, update, global_step, sps, seen, filled, learned, rollout, threads, group,
-                                   tracker)  # fmt: skip
-                if log is not None:
-                    log.log(row)
-                bar.set_postfix(sps=f"{sps:.0f}", cov=f"{row['coverage_now']:.2f}")
-                # 4. checkpoint
-                stop_now = any(rank["stop"] for rank in seen)
-                keep = update + 1 in config.run.keep_checkpoints
-                last = update + 1 == config.num_updates
-                if (update + 1) % config.run.checkpoint_every == 0 or last or keep or stop_now:
-                    _checkpoint(config, out, update + 1, global_step, learner, group, keep)
-                done = update + 1
-                if stop_now:
-                    break
+                    tracker.finished(update)
+                    threads = hardware.learner_threads(meter.busy_elsewhere())
+                    group.take_reduce_seconds()
+                    if update + 1 < config.num_updates:
+                        rollouts.start_next(learner.policy)  # with --overlap: the next rollout, beside this update
+                    cpu_learn = cpu_seconds()
+                    # 2. bonus -> normalise -> GAE -> PPO -> train the bonus
+                    with torch_threads(threads):
+                        learned = _learn(config, learner, filled, last_value, update, group, device)
+                    times = learned["times"]
+                    times.pop("start")
+                    times.update(rolled, wall_s=times["end"] - t_iter, cpu_s=cpu_seconds() - cpu_iter)
+                    if not rollouts.beside:  # learning alone: its CPU time is its own
+                        times["cpu_learn_s"] = cpu_seconds() - cpu_learn
+                    # 3. what every rank saw, on rank 0: finished episodes, the bonus, Ctrl-C (any rank's stops all)
+                    seen = group.gather({"finished": finished, "coverage_now": float(np.mean(info["coverage"])),
+                                         "bonus_raw_mean": learned["raw_bonus"].mean().item(),
+                                         "stop": stop.requested, "steps": filled.num_steps})  # fmt: skip
+                    tracker.forget(update)  # every rank is past this update's rollout
+                    collected = sum(rank["steps"] for rank in seen) * config.env.num_envs
+                    global_step += collected
+                    bar.update(collected)
+                    sps = (global_step - steps0) / (times["end"] - t0)
+                    row = _metrics_row(config, update, global_step, sps, seen, filled, learned, threads, group, tracker)
+                    if log is not None:
+                        log.log(row)
+                    bar.set_postfix(sps=f"{sps:.0f}", cov=f"{row['coverage_now']:.2f}")
+                    # 4. checkpoint
+                    stop_now = any(rank["stop"] for rank in seen)
+                    keep = update + 1 in config.run.keep_checkpoints
+                    last = update + 1 == config.num_updates
+                    if (update + 1) % config.run.checkpoint_every == 0 or last or keep or stop_now:
+                        _checkpoint(config, out, update + 1, global_step, learner, group, keep)
+                    done = update + 1
+                    if stop_now:
+                        break
+        finally:
+            rollouts.abandon()  # stopped or failed with a rollout in flight: it is not learned from
         bar.close()
         if log is not None:
             log.close()
@@ -286,6 +285,21 @@ def _train(
             f"{out / CHECKPOINT}; continue with the same command and --resume"
         )
     return out / CHECKPOINT
+
+
+def _rollouts(
+    config: TrainConfig, rollout: Rollout, learner: Learner, seed: int, hardware: Hardware, device: torch.device
+) -> Rollouts:
+    """The rollouts of the run: in turn with the updates, or with --overlap beside them (then with their own
+    action draws, as the learner draws its minibatches meanwhile)."""
+    ppo, overlap = config.ppo, config.run.overlap
+
+    def storage() -> RolloutStorage:
+        return RolloutStorage(ppo.num_steps, config.env.num_envs, _obs_shape(config), learner.num_actions,
+                              learner.policy.hidden_size, device=device)  # fmt: skip
+
+    draws = torch.Generator().manual_seed(seed) if overlap else learner.generator
+    return Rollouts(rollout, learner.policy, storage, draws, hardware.rollout_threads, overlap)
 
 
 def _obs_shape(config: TrainConfig) -> tuple[int, int, int]:
@@ -489,7 +503,6 @@ def _metrics_row(
     seen: list[dict],
     filled: RolloutStorage,
     learned: dict,
-    rollout: Rollout,
     threads: int,
     group: Group,
     tracker: RolloutTracker,
@@ -511,11 +524,12 @@ def _metrics_row(
         "bonus_reward_mean": round(learned["reward_bonus"].mean().item(), 6),
         **{f"bonus_{k}": round(v, 6) for k, v in learned["bonus_stats"].items()},
         "time_rollout_s": round(times["rollout_s"], 3),
-        "time_rollout_env_s": round(rollout.time_env, 3),
-        "time_rollout_policy_s": round(rollout.time_policy, 3),
+        "time_rollout_env_s": round(times["env_s"], 3),
+        "time_rollout_policy_s": round(times["policy_s"], 3),
         "time_bonus_compute_s": round(times["bonus_compute_s"], 3),
         "time_ppo_s": round(times["ppo_s"], 3),
         "time_bonus_update_s": round(times["bonus_update_s"], 3),
+        "time_update_s": round(times["wall_s"], 3),  # the whole update: with --overlap less than its phases' sum
         "torch_threads": threads,
         **_cores_busy(times),
     }
@@ -529,13 +543,14 @@ def _metrics_row(
 
 
 def _cores_busy(times: dict) -> dict[str, float]:
-    """The share of the cores this process kept busy in the rollout, in learning, and over the update."""
+    """The share of the cores this process kept busy over the update, and in its rollout and its learning apart
+    (NaN with --overlap, where the two share the time)."""
     learn_s = times["bonus_compute_s"] + times["ppo_s"] + times["bonus_update_s"]
-    cpu = times["cpu_rollout_s"] + times["cpu_learn_s"]
+    apart = "cpu_learn_s" in times and "cpu_rollout_s" in times
     return {
-        "cores_busy_rollout": round(cores_busy(times["cpu_rollout_s"], times["rollout_s"]), 3),
-        "cores_busy_learn": round(cores_busy(times["cpu_learn_s"], learn_s), 3),
-        "cores_busy": round(cores_busy(cpu, times["rollout_s"] + learn_s), 3),
+        "cores_busy_rollout": round(cores_busy(times["cpu_rollout_s"], times["rollout_s"]), 3) if apart else math.nan,
+        "cores_busy_learn": round(cores_busy(times["cpu_learn_s"], learn_s), 3) if apart else math.nan,
+        "cores_busy": round(cores_busy(times["cpu_s"], times["wall_s"]), 3),
     }
 
 
