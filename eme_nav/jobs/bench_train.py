@@ -229,9 +229,11 @@ def bench_train(
     named = list(zip(names, variants))
     run_steps = (updates + 1) * per_update  # the first update warms up
     with _busy_processes(background_load):
+        # the peak on the learner's threads when idle, under the same load, before and after the variants (the higher)
+        threads = hardware.learner_threads()
+        peak_before = fp32_peak_gflop_per_s(hardware.torch_device(), threads)
         env_seconds, phase_seconds, threads_used, cores = _time_rounds(vec, actions, config, named, rounds, run_steps)
-        # the peak on the learner threads the first variant used, under the same load, in the same run
-        peak = fp32_peak_gflop_per_s(hardware.torch_device(), round(float(np.mean(threads_used[names[0]]))))
+        peak = max(peak_before, fp32_peak_gflop_per_s(hardware.torch_device(), threads))
     timed_updates = rounds * updates
     env_per_update = env_seconds / timed_updates
     action_space = vec.single_action_space

@@ -28,6 +28,11 @@ def rss_mb() -> float:
 def interleaved(runs: dict[str, Callable[[], None]], seconds: float, rounds: int = 7) -> dict[str, float]:
     """Calls per second of each function: the median over ``rounds`` slices, the functions taking
     turns, so that a burst of load on a shared machine hits one slice of each, not one function."""
+    return {name: float(np.median(r)) for name, r in _slice_rates(runs, seconds, rounds).items()}
+
+
+def _slice_rates(runs: dict[str, Callable[[], None]], seconds: float, rounds: int) -> dict[str, list[float]]:
+    """Each function's calls per second in each of ``rounds`` slices of ``seconds / rounds``, taking turns."""
     rates: dict[str, list[float]] = {name: [] for name in runs}
     for fn in runs.values():  # warm-up: JIT compilation, caches
         fn()
@@ -42,7 +47,7 @@ def interleaved(runs: dict[str, Callable[[], None]], seconds: float, rounds: int
                 if now >= end:
                     break
             rates[name].append(calls / (now - start))
-    return {name: float(np.median(r)) for name, r in rates.items()}
+    return rates
 
 
 def matmul(device: torch.device) -> Callable[[], None]:
@@ -60,6 +65,7 @@ def matmul_gflop_per_s(calls_per_s: float) -> float:
 
 
 def fp32_peak_gflop_per_s(device: torch.device, threads: int, seconds: float = 2.0) -> float:
-    """The machine's practical float32 peak on ``threads`` threads: a large matrix product's GFLOP/s."""
+    """The machine's practical float32 peak on ``threads`` threads: a large matrix product's GFLOP/s in its
+    best slice (a peak is what the machine reaches; a slice slowed by a neighbour says nothing about it)."""
     with torch_threads(threads):
-        return matmul_gflop_per_s(interleaved({"matmul": matmul(device)}, seconds)["matmul"])
+        return matmul_gflop_per_s(max(_slice_rates({"matmul": matmul(device)}, seconds, 7)["matmul"]))

@@ -21,10 +21,12 @@ RESULTS="$ROOT/$(setting results)"
 ARCHIVE="$ROOT/$(setting jobs_archive)"
 CODE="$WORK/code"
 PY="$ROOT/.venv/bin/python"
+# eme-nav as the worktree's code (PYTHONPATH) or the repository's own install runs it
+eme() { "$PY" -c 'import sys; from eme_nav.cli import main; sys.exit(main())' "$@"; }
 
 mkdir -p "$WORK" "$RESULTS"
 [ -d "$CODE" ] || git -C "$ROOT" worktree add --detach "$CODE" "$COMMIT"
-[ -f "$ARCHIVE" ] && "$PY" -m eme_nav.cli jobs restore "$ARCHIVE" "$WORK"
+[ -f "$ARCHIVE" ] && eme jobs restore "$ARCHIVE" "$WORK"
 COMMON="--methods eme,noveld,random --seeds 5 --total-steps 51200 --workers 2 --sps-rounds 0 --quiet"
 
 # stage NAME BENCH_EXPLORE_ARGS...: run one benchmark unless results/ has its summary, then keep it
@@ -32,15 +34,15 @@ stage() {
     local name=$1
     shift
     [ -f "$RESULTS/$name/summary.json" ] && return 0
-    (cd "$CODE" && PYTHONPATH="$CODE" "$PY" -m eme_nav.cli bench explore $COMMON "$@" --out "../$name")
+    (cd "$CODE" && PYTHONPATH="$CODE" eme bench explore $COMMON "$@" --out "../$name")
     mkdir -p "$RESULTS/$name"
     cp "$WORK/$name/summary.json" "$WORK/$name/summary.md" "$RESULTS/$name/"
-    (cd "$ROOT" && "$PY" -m eme_nav.cli jobs store "$WORK" "$ARCHIVE" --relative-to "$CODE")
+    (cd "$ROOT" && eme jobs store "$WORK" "$ARCHIVE" --relative-to "$CODE")
 }
 
 stage in_turn
 stage overlap --overlap
-(cd "$ROOT" && "$PY" -m eme_nav.cli jobs ablation "$RESULTS/in_turn" \
+(cd "$ROOT" && eme jobs ablation "$RESULTS/in_turn" \
     --row overlap "$RESULTS/overlap" eme:eme noveld:noveld random:random \
     --json "$RESULTS/overlap_row.json" --plot "$RESULTS/overlap_row.png")
 echo "both stages and the row are in $(setting results)"
