@@ -27,6 +27,7 @@ def trained():
         hardware=Hardware(device="cpu"),
         thread_policies=((1, 1), (1, None)),
         background_load=1,
+        peak_seconds=0.3,
     )
 
 
@@ -73,6 +74,7 @@ def test_bench_train_measures_overlap_beside_the_updates_in_turn():
         bonuses=("none",),
         hardware=Hardware(device="cpu"),
         with_overlap=True,
+        peak_seconds=0.3,
     )
     turn, beside = r["variants"]
     assert (turn["name"], beside["name"], beside["overlap"]) == ("none", "none+overlap", True)

@@ -62,6 +62,29 @@ def test_the_next_rollout_acts_with_the_policy_from_before_the_update_into_the_o
     assert not rollouts.beside
 
 
+def test_with_the_policy_unchanged_an_overlapped_rollout_is_the_rollout_in_turn():
+    """The GRU policy, three rollouts: beside an update that changes nothing, the thread collects exactly what
+    the rollouts in turn collect (the same actions, states, hidden states and V(last obs))."""
+    config = tiny("none", 3, recurrent=True)
+    seen = {}
+    for overlap in (False, True):
+        rollouts, policy = _rollouts(config, overlap=overlap)
+        seen[overlap] = []
+        for _ in range(3):
+            filled, finished, _, last_value, _ = rollouts.take(stop=lambda steps: False)
+            fields = ("x", "actions", "logprobs", "values", "logits", "hidden", "rewards", "episode_start", "next_x")
+            seen[overlap].append({**{k: getattr(filled, k).clone() for k in fields}, "last_value": last_value.clone(),
+                                  "finished": finished})  # fmt: skip
+            rollouts.start_next(policy)
+        rollouts.abandon()
+    for turn, beside in zip(seen[False], seen[True]):
+        assert turn["finished"] == beside["finished"]
+        for k in turn:
+            if k != "finished":
+                torch.testing.assert_close(beside[k], turn[k], rtol=0, atol=0, msg=k)
+    assert seen[False][0]["hidden"].abs().sum() > 0 and seen[False][0]["episode_start"].any()
+
+
 def test_in_turn_the_rollout_acts_with_the_learners_own_policy():
     rollouts, policy = _rollouts(tiny("none", 2), overlap=False)
     assert rollouts.acting is policy

@@ -204,6 +204,7 @@ def bench_train(
     thread_policies: tuple[tuple[int, int | None], ...] | None = None,
     background_load: int = 0,
     with_overlap: bool = False,
+    peak_seconds: float = 2.0,
 ) -> dict:
     """Steps/s and seconds per phase of every variant of the training ``config`` (its scenes,
     envs, resolution, policy and PPO settings), with the environment alone as the yardstick.
@@ -213,7 +214,8 @@ def bench_train(
     learner threads ``None``: the automatic choice), each also with ``--overlap`` when
     ``with_overlap``. A variant's learner threads are reported as the mean count its updates
     used; its seconds per update are the updates' wall time (rollout and learning, which
-    ``--overlap`` runs side by side), beside each phase's own seconds.
+    ``--overlap`` runs side by side), beside each phase's own seconds. The machine's fp32 peak is
+    measured for ``peak_seconds`` before the variants and again after them.
     """
     scenes, envs, seed = config.env.scenes, config.env.num_envs, config.run.seed
     settings = _hardware_settings(hardware, precisions, thread_policies)
@@ -231,9 +233,9 @@ def bench_train(
     with _busy_processes(background_load):
         # the peak on the learner's threads when idle, under the same load, before and after the variants (the higher)
         threads = hardware.learner_threads()
-        peak_before = fp32_peak_gflop_per_s(hardware.torch_device(), threads)
+        peak_before = fp32_peak_gflop_per_s(hardware.torch_device(), threads, peak_seconds)
         env_seconds, phase_seconds, threads_used, cores = _time_rounds(vec, actions, config, named, rounds, run_steps)
-        peak = max(peak_before, fp32_peak_gflop_per_s(hardware.torch_device(), threads))
+        peak = max(peak_before, fp32_peak_gflop_per_s(hardware.torch_device(), threads, peak_seconds))
     timed_updates = rounds * updates
     env_per_update = env_seconds / timed_updates
     action_space = vec.single_action_space

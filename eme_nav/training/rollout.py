@@ -123,8 +123,11 @@ class BackgroundRollout:
 
     ``policy`` is the acting copy, which the learner does not touch until :meth:`result` has
     returned; ``generator`` is the rollout's own (the learner's draws its minibatches meanwhile).
-    The ray caster and torch release the GIL, so the two share the cores. ``seconds``: the
-    rollout's own wall time; ``times``: its environment and policy seconds."""
+    The ray caster and torch release the GIL, so the two share the cores. The policy runs on
+    ``threads`` torch threads: set in the thread before the learner sets its own (a thread's
+    OpenMP count stays its own once set; setting it also changes the process's default, which the
+    learner then sets again, so the thread never restores it). ``seconds``: the rollout's own wall
+    time; ``times``: its environment and policy seconds."""
 
     def __init__(
         self,
@@ -132,6 +135,7 @@ class BackgroundRollout:
         policy: ActorCritic,
         storage: RolloutStorage,
         generator: torch.Generator,
+        threads: int,
     ):
         self._abandoned = False
         self._outcome: tuple | None = None
@@ -140,7 +144,11 @@ class BackgroundRollout:
         self.seconds = 0.0
         self.times = (0.0, 0.0)
 
+        ready = threading.Event()
+
         def collect() -> None:
+            torch.set_num_threads(threads)
+            ready.set()
             rollout.time_env = rollout.time_policy = 0.0
             try:
                 with torch.no_grad():
@@ -152,6 +160,7 @@ class BackgroundRollout:
 
         self._thread = threading.Thread(target=collect, name="rollout", daemon=True)
         self._thread.start()
+        ready.wait()  # its threads are set before the caller sets the learner's
 
     def _should_stop(self, steps: int) -> bool:
         return self._abandoned
@@ -212,7 +221,7 @@ class Rollouts:
         """With ``overlap``: start collecting the next rollout with ``policy`` as it is now, before its update."""
         if self.spare is not None:
             self.acting.load_state_dict(policy.state_dict())
-            self.pending = BackgroundRollout(self.rollout, self.acting, self.spare, self.draws)
+            self.pending = BackgroundRollout(self.rollout, self.acting, self.spare, self.draws, self.threads)
 
     @property
     def beside(self) -> bool:

@@ -239,7 +239,7 @@ def _train(
                     tracker.finished(update)
                     threads = hardware.learner_threads(meter.busy_elsewhere())
                     group.take_reduce_seconds()
-                    if update + 1 < config.num_updates:
+                    if update + 1 < config.num_updates and not stop.requested:
                         rollouts.start_next(learner.policy)  # with --overlap: the next rollout, beside this update
                     cpu_learn = cpu_seconds()
                     # 2. bonus -> normalise -> GAE -> PPO -> train the bonus
