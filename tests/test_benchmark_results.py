@@ -127,6 +127,12 @@ def test_ablation_rows_compare_each_ablated_method_with_the_reference_on_the_sam
     (more / "summary.json").write_text(json.dumps(_summary(6, eme=0.5)))
     with pytest.raises(ConfigError, match="has 5 seeds"):
         ablation.compare(reference, [("row", more, "eme")])
+    stored = tmp_path / "stored_stage"  # a stage kept in results/: its folder holds the summary alone
+    stored.mkdir()
+    (stored / "summary.json").write_text(reference.read_text())
+    assert ablation.compare(stored, [("row", ablated, "eme")]) == ablation.compare(reference, [("row", ablated, "eme")])
+    with pytest.raises(ConfigError, match="holds neither a benchmark's benchmark.json nor its summary.json"):
+        ablation.compare(tmp_path / "later", [("row", ablated, "eme")])
 
 
 def _benchmark(bench: Path, checkout: Path) -> None:

@@ -102,7 +102,7 @@ def test_bench_train_table_shows_the_numbers_it_returns(trained):
 
 
 def test_bench_learner_measures_each_choice_against_its_alternatives():
-    r = bench_learner(seconds=0.05, hardware=Hardware(device="cpu"))
+    r = bench_learner(resolution=36, rollout=256, seconds=0.05, hardware=Hardware(device="cpu"))
     groups = r["groups"]
     assert len(groups) == 7
     first = next(iter(groups.values()))["variants"]

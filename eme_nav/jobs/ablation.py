@@ -92,6 +92,13 @@ def _reference_methods(reference: Path, seeds: int) -> tuple[dict, list[str]]:
     and its test houses."""
     if reference.is_file():
         return _from_summary(reference, seeds)
+    if not (reference / "benchmark.json").exists():
+        if (reference / "summary.json").exists():  # a stored stage (results/): its summary holds every score
+            return _from_summary(reference / "summary.json", seeds)
+        raise ConfigError(
+            f"{reference} holds neither a benchmark's benchmark.json nor its summary.json: name a `bench explore` "
+            "results folder, or a summary.json"
+        )
     config = saved_config(reference)
     if finished_seeds(config, reference) < seeds:
         raise ConfigError(

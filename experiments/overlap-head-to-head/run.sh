@@ -43,6 +43,6 @@ stage() {
 stage in_turn
 stage overlap --overlap
 (cd "$ROOT" && eme jobs ablation "$RESULTS/in_turn" \
-    --row overlap "$RESULTS/overlap" eme:eme noveld:noveld random:random \
+    --row overlap "$RESULTS/overlap" eme,noveld,random \
     --json "$RESULTS/overlap_row.json" --plot "$RESULTS/overlap_row.png")
 echo "both stages and the row are in $(setting results)"
