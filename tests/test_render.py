@@ -247,26 +247,6 @@ def test_batched_equals_single(labelled_room):
     np.testing.assert_array_equal(no_rgb.depth, batch.depth)
 
 
-@pytest.mark.parametrize(
-    "fixture, xy, yaw",  # the labelled room from inside; the textured wall from in front of it
-    [("labelled_room", ((0.5, 5.5), (0.5, 3.5)), (0, 360)), ("texture_wall", ((-1, 1), (-1, 1)), (-40, 40))],
-)
-def test_shading_in_chunks_on_threads_gives_the_pixels_of_one_serial_pass(request, fixture, xy, yaw):
-    scene = request.getfixturevalue(fixture)
-    caster = caster_for(scene)
-    camera = CameraConfig(width=64, height=64)  # 8 views: 32,768 hits, 4 chunks on 2 threads
-    rng = np.random.default_rng(1)
-    pos = np.column_stack([rng.uniform(*xy[0], 8), rng.uniform(*xy[1], 8), np.zeros(8)])
-    yaws = rng.uniform(*yaw, 8)
-    serial = Renderer(scene, caster, camera, shade_threads=1).render(pos, yaws)
-    for semantic in (True, False):
-        chunked = Renderer(scene, caster, camera, shade_threads=2).render(pos, yaws, semantic=semantic)
-        for name in ("rgb", "depth") + (("instance", "category") if semantic else ()):
-            np.testing.assert_array_equal(getattr(chunked, name), getattr(serial, name), err_msg=name)
-    varied = max(len(np.unique(serial.category)), len(np.unique(serial.rgb.reshape(-1, 3), axis=0)))
-    assert varied > 2 and (serial.depth > 0).mean() > 0.5
-
-
 def test_yaw_periodic_and_ccw(room_scene):
     renderer = Renderer(room_scene, caster_for(room_scene), CameraConfig(width=16, height=16, max_depth=100))
     pos = np.array([[1.0, 1.0, 0.0]] * 3)

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import os
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,32 +23,15 @@ class Views:
     category: np.ndarray | None
 
 
-def _cores() -> int:
-    """Cores this process may run on (its CPU affinity, which containers and ``taskset`` narrow)."""
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-
-
-SHADE_CHUNK = 8192  # the fewest hits one shading task takes: below it, handing it to a thread costs more than it saves
-
-
 class Renderer:
-    """Ray-cast sensors over one shared :class:`RayCaster`.
+    """Ray-cast sensors over one shared :class:`RayCaster`."""
 
-    Hits are shaded in chunks on ``shade_threads`` threads, by default as many as the cast uses (the
-    caster's ``nthreads``, or the cores this process may run on), so that shading does not leave all
-    cores but one idle after the parallel cast; the chunks give the same pixels as one serial pass."""
-
-    def __init__(
-        self, scene: Scene, caster: RayCaster, camera: CameraConfig = CameraConfig(), shade_threads: int | None = None
-    ):
+    def __init__(self, scene: Scene, caster: RayCaster, camera: CameraConfig = CameraConfig()):
         self.scene = scene
         self.caster = caster
         self.camera = camera
         self._offsets = camera.camera_rays()
         self._rays: np.ndarray | None = None  # reused between renders of the same batch size
-        self._threads = shade_threads or caster.nthreads or _cores()
-        self._pool: ThreadPoolExecutor | None = None
-        self._pool_pid = 0  # a forked child makes its own pool: threads do not survive a fork
         self._atlas = TextureAtlas(scene)
         self._face_category = scene.face_category.astype(np.int32)
         self._face_instance = scene.face_instance.astype(np.int32)
@@ -63,12 +44,6 @@ class Renderer:
             (self._corner_color == 255).all(axis=(1, 2)),
             (self._corner_color == self._corner_color[:, :1]).all(axis=(1, 2)),
         )
-
-    def _shading_pool(self) -> ThreadPoolExecutor:
-        if self._pool is None or self._pool_pid != os.getpid():
-            self._pool = ThreadPoolExecutor(self._threads, thread_name_prefix="shade")
-            self._pool_pid = os.getpid()
-        return self._pool
 
     def set_texture(self, material: int, image: np.ndarray) -> None:
         """Overwrite texture ``material`` in place (same size): how the Noisy-TV screen changes."""
@@ -106,7 +81,10 @@ class Renderer:
         instance = np.empty(count if semantic else 1, np.int32)
         category = np.empty(count if semantic else 1, np.int32)
         a = self._atlas
-        tables = (
+        shade(
+            t,
+            prim,
+            bary,
             self._corner_uv,
             self._corner_color,
             self._face_material,
@@ -120,27 +98,11 @@ class Renderer:
             np.float32(self.camera.max_depth),
             rgb,
             semantic,
+            colour,
+            depth,
+            instance,
+            category,
         )
-
-        def shade_range(start: int, stop: int) -> None:
-            part = slice(start, stop)
-            shade(
-                t[part],
-                prim[part],
-                bary[part],
-                *tables,
-                colour[part] if rgb else colour,
-                depth[part],
-                instance[part] if semantic else instance,
-                category[part] if semantic else category,
-            )
-
-        chunk = max(SHADE_CHUNK, -(-count // (4 * self._threads)))  # a few tasks per thread: a busy core delays one
-        starts = range(0, count, chunk)
-        if len(starts) < 2 or self._threads == 1:
-            shade_range(0, count)
-        else:
-            list(self._shading_pool().map(lambda s: shade_range(s, min(s + chunk, count)), starts))
         h, w = self.camera.height, self.camera.width
         return Views(
             rgb=colour.reshape(n, h, w, 3) if rgb else None,

@@ -60,11 +60,14 @@ def shade(
     instance,
     category,
 ):  # pragma: no cover - compiled
-    """One serial pass over the hits (or over one chunk of them: it releases the GIL, and the
-    renderer shades chunks on a few Python threads, which sleep once done; OpenMP threads
-    spinning after this loop fought Embree's own pool for the cores: on 2 cores, a parallel loop
-    here made a whole render slower than a serial one). ``plain[f]`` marks faces whose corner
-    colours are all equal (textured: all white), which skip the colour interpolation.
+    """One serial pass over the hits.
+
+    Serial on purpose: Embree's own thread pool does the parallel part (the cast); OpenMP
+    threads spinning after this loop fight it for the cores (on 2 cores, two threads here
+    made a whole render slower than one), and chunks on Python threads gained nothing at 64 px
+    (docs/benchmarks.md). It releases the GIL, so a rollout collected beside the update
+    (``--overlap``) leaves the learner's Python free meanwhile. ``plain[f]`` marks faces whose
+    corner colours are all equal (textured: all white), which skip the colour interpolation.
     """
     invalid = np.uint32(INVALID_ID)
     one = np.float32(1.0)
