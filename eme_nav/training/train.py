@@ -237,10 +237,13 @@ def _train(
                         stop=lambda steps: tracker.should_stop(update, steps)
                     )
                     tracker.finished(update)
-                    threads = hardware.learner_threads(meter.busy_elsewhere())
+                    busy = meter.busy_elsewhere()
                     group.take_reduce_seconds()
                     if update + 1 < config.num_updates and not stop.requested:
                         rollouts.start_next(learner.policy)  # with --overlap: the next rollout, beside this update
+                    # a rollout beside the update keeps its threads' cores busy too: an OpenMP team that
+                    # waits for a busy core stalls at every barrier
+                    threads = hardware.learner_threads(busy + (hardware.rollout_threads if rollouts.beside else 0))
                     cpu_learn = cpu_seconds()
                     # 2. bonus -> normalise -> GAE -> PPO -> train the bonus
                     with torch_threads(threads):
