@@ -140,7 +140,7 @@ class BackgroundRollout:
         self._abandoned = False
         self._outcome: tuple | None = None
         self._error: BaseException | None = None
-        self.started = time.perf_counter()
+        started = time.perf_counter()
         self.seconds = 0.0
         self.times = (0.0, 0.0)
 
@@ -150,20 +150,16 @@ class BackgroundRollout:
             torch.set_num_threads(threads)
             ready.set()
             rollout.time_env = rollout.time_policy = 0.0
-            try:
-                with torch.no_grad():
-                    self._outcome = rollout.collect(policy, storage, generator, stop=self._should_stop)
+            try:  # collect() runs the policy without gradients itself
+                self._outcome = rollout.collect(policy, storage, generator, stop=lambda steps: self._abandoned)
             except BaseException as exc:  # raised again in the main thread by result()
                 self._error = exc
-            self.seconds = time.perf_counter() - self.started
+            self.seconds = time.perf_counter() - started
             self.times = (rollout.time_env, rollout.time_policy)
 
         self._thread = threading.Thread(target=collect, name="rollout", daemon=True)
         self._thread.start()
         ready.wait()  # its threads are set before the caller sets the learner's
-
-    def _should_stop(self, steps: int) -> bool:
-        return self._abandoned
 
     def result(self) -> tuple:
         """The rollout's ``(finished episodes, last info, V(last obs))``, once it has ended."""
