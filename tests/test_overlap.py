@@ -3,18 +3,20 @@ into a second storage, with its own action draws; the run trains, logs and resum
 
 from __future__ import annotations
 
+import time
+
 import pytest
 import torch
 from test_train import HOUSE, ONE_THREAD, ROLLOUT, tiny
 
 from eme_nav.env.vector import ExploreVectorEnv
 from eme_nav.errors import ConfigError
-from eme_nav.rl.hardware import place
+from eme_nav.rl.hardware import Hardware, place
 from eme_nav.rl.storage import RolloutStorage
 from eme_nav.training.config import DistributedSettings, TrainConfig
 from eme_nav.training.rollout import Rollout, Rollouts
 from eme_nav.training.run_folder import read_metrics
-from eme_nav.training.train import build_policy, encoder_config, train
+from eme_nav.training.train import _learner_threads, build_policy, encoder_config, train
 
 
 def _rollouts(config: TrainConfig, overlap: bool) -> tuple[Rollouts, torch.nn.Module]:
@@ -93,6 +95,24 @@ def test_in_turn_the_rollout_acts_with_the_learners_own_policy():
     assert not rollouts.beside
 
 
+def test_the_learner_has_the_rollouts_cores_back_for_the_phases_after_it_ended():
+    """Each phase asks for its threads as it starts: beside a running rollout they leave its thread's core, after
+    it they may take it (the automatic count; one core less busy means one thread more, up to the machine's)."""
+    rollouts, policy = _rollouts(tiny("none", 2), overlap=True)
+    rollouts.take(stop=lambda steps: False)
+    auto = Hardware(device="cpu", rollout_threads=1)
+    rollouts.start_next(policy)
+    assert rollouts.collecting  # 32 steps of ray casting: still running when asked
+    assert _learner_threads(0.0, rollouts, auto) == auto.learner_threads(busy_elsewhere=1.0)
+    while rollouts.collecting:
+        time.sleep(0.005)
+    assert rollouts.beside  # started beside this update, though it has ended: its CPU time is not apart
+    assert _learner_threads(0.0, rollouts, auto) == auto.learner_threads(busy_elsewhere=0.0)
+    assert _learner_threads(0.0, rollouts, ONE_THREAD) == 1  # a fixed count stays fixed
+    rollouts.take(stop=lambda steps: False)
+    assert not rollouts.beside and not rollouts.collecting
+
+
 def test_an_overlapped_run_trains_logs_and_resumes(tmp_path):
     config = tiny("noveld", 3, run={"overlap": True})
     run = tmp_path / "run"
@@ -103,6 +123,7 @@ def test_an_overlapped_run_trains_logs_and_resumes(tmp_path):
     rows = read_metrics(run)
     assert [int(r["update"]) for r in rows] == [1, 2, 3] and int(rows[-1]["global_step"]) == 3 * ROLLOUT
     assert all(float(r["time_rollout_s"]) > 0 and 0 < float(r["cores_busy"]) <= 1.05 for r in rows)
+    assert all(int(r["torch_threads"]) == int(r["torch_threads_bonus_update"]) == 1 for r in rows)
     # where the rollout and the learning shared the time only the whole update's share of busy cores is measured;
     # the resumed run's one update (its last) ran its rollout and its learning in turn
     assert all(r["cores_busy_learn"] == "nan" and r["cores_busy_rollout"] == "nan" for r in rows[:2])

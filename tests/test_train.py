@@ -44,6 +44,7 @@ ONE_THREAD = Hardware(device="cpu", torch_threads=1)  # bit-identical reruns wha
 TIMING = (
     "sps",
     "torch_threads",
+    "torch_threads_bonus_update",
     "cores_busy",
     "cores_busy_rollout",
     "cores_busy_learn",

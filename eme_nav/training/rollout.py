@@ -169,6 +169,11 @@ class BackgroundRollout:
         assert self._outcome is not None
         return self._outcome
 
+    @property
+    def running(self) -> bool:
+        """Still collecting (its thread's cores are still busy)."""
+        return self._thread.is_alive()
+
     def abandon(self) -> None:
         """End the rollout after its current step and wait for it (the run stops; it is not learned from)."""
         self._abandoned = True
@@ -221,8 +226,13 @@ class Rollouts:
 
     @property
     def beside(self) -> bool:
-        """A rollout is being collected beside the learner now."""
+        """A rollout was started beside this update (its CPU time and the learner's are then one)."""
         return self.pending is not None
+
+    @property
+    def collecting(self) -> bool:
+        """The rollout beside the learner is still running now (it may end before the update does)."""
+        return self.pending is not None and self.pending.running
 
     def abandon(self) -> None:
         """Stop a rollout in flight (the run stops; it is not learned from)."""

@@ -20,6 +20,7 @@ import math
 import signal
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -241,13 +242,10 @@ def _train(
                     group.take_reduce_seconds()
                     if update + 1 < config.num_updates and not stop.requested:
                         rollouts.start_next(learner.policy)  # with --overlap: the next rollout, beside this update
-                    # a rollout beside the update keeps its threads' cores busy too: an OpenMP team that
-                    # waits for a busy core stalls at every barrier
-                    threads = hardware.learner_threads(busy + (hardware.rollout_threads if rollouts.beside else 0))
                     cpu_learn = cpu_seconds()
                     # 2. bonus -> normalise -> GAE -> PPO -> train the bonus
-                    with torch_threads(threads):
-                        learned = _learn(config, learner, filled, last_value, update, group, device)
+                    learned = _learn(config, learner, filled, last_value, update, group, device,
+                                     threads=lambda: _learner_threads(busy, rollouts, hardware))  # fmt: skip
                     times = learned["times"]
                     times.pop("start")
                     times.update(rolled, wall_s=times["end"] - t_iter, cpu_s=cpu_seconds() - cpu_iter)
@@ -262,7 +260,7 @@ def _train(
                     global_step += collected
                     bar.update(collected)
                     sps = (global_step - steps0) / (times["end"] - t0)
-                    row = _metrics_row(config, update, global_step, sps, seen, filled, learned, threads, group, tracker)
+                    row = _metrics_row(config, update, global_step, sps, seen, filled, learned, group, tracker)
                     if log is not None:
                         log.log(row)
                     bar.set_postfix(sps=f"{sps:.0f}", cov=f"{row['coverage_now']:.2f}")
@@ -288,6 +286,13 @@ def _train(
             f"{out / CHECKPOINT}; continue with the same command and --resume"
         )
     return out / CHECKPOINT
+
+
+def _learner_threads(busy: float, rollouts: Rollouts, hardware: Hardware) -> int:
+    """The learner's threads for its next phase: a rollout still running beside it keeps its threads' cores
+    busy too (an OpenMP team that waits for a busy core stalls at every barrier); asked again before each
+    phase, so the phases after the rollout has ended have its cores back."""
+    return hardware.learner_threads(busy + (hardware.rollout_threads if rollouts.collecting else 0))
 
 
 def _rollouts(
@@ -457,33 +462,38 @@ def _learn(
     update: int,
     group: Group,
     device: torch.device,
+    threads: Callable[[], int],
 ) -> dict:
     """One update from a filled rollout: the bonus, normalised, into GAE; PPO; then the bonus trains.
 
-    Returns the raw and scaled bonus, PPO's and the bonus's statistics and each phase's seconds."""
+    ``threads()`` gives each phase its torch threads as it starts. Returns the raw and scaled bonus, PPO's and
+    the bonus's statistics, each phase's seconds and the threads of PPO's phase and of the bonus update."""
     ppo, bonus = config.ppo, learner.bonus
     t_bonus = time.perf_counter()
-    transitions = filled.transitions()
-    raw_bonus = bonus.compute(transitions)
-    normalise = config.bonus.normalize and config.bonus.name != "none"
-    scaled = learner.normalizer(raw_bonus, filled.dones) if normalise else raw_bonus
-    advantages, returns = advantages_and_returns(filled, config.coef * scaled, last_value, ppo)
-    synchronize(device)
-    t_ppo = time.perf_counter()
-    batch = PPOBatch(filled.x, transitions.actions, filled.on_device("logprobs"), filled.on_device("values"),
-                     advantages, returns, transitions.episode_start, filled.hidden)  # fmt: skip
-    clip = ppo.clip_at(update / config.num_updates)
-    stats = ppo_update(learner.policy, learner.optimizer, batch, ppo, clip, learner.generator, group)
-    synchronize(device)
+    with torch_threads(ppo_threads := threads()):
+        transitions = filled.transitions()
+        raw_bonus = bonus.compute(transitions)
+        normalise = config.bonus.normalize and config.bonus.name != "none"
+        scaled = learner.normalizer(raw_bonus, filled.dones) if normalise else raw_bonus
+        advantages, returns = advantages_and_returns(filled, config.coef * scaled, last_value, ppo)
+        synchronize(device)
+        t_ppo = time.perf_counter()
+        batch = PPOBatch(filled.x, transitions.actions, filled.on_device("logprobs"), filled.on_device("values"),
+                         advantages, returns, transitions.episode_start, filled.hidden)  # fmt: skip
+        clip = ppo.clip_at(update / config.num_updates)
+        stats = ppo_update(learner.policy, learner.optimizer, batch, ppo, clip, learner.generator, group)
+        synchronize(device)
     t_update = time.perf_counter()
-    bonus_metrics = bonus.update(transitions)
-    synchronize(device)
+    with torch_threads(bonus_threads := threads()):
+        bonus_metrics = bonus.update(transitions)
+        synchronize(device)
     t_end = time.perf_counter()
     times = {"start": t_bonus, "end": t_end, "bonus_compute_s": t_ppo - t_bonus, "ppo_s": t_update - t_ppo,
              "bonus_update_s": t_end - t_update, "allreduce_s": group.take_reduce_seconds()}  # fmt: skip
     bonus_stats = {**bonus.stats(), **bonus_metrics}
     return {"raw_bonus": raw_bonus, "reward_bonus": config.coef * scaled, "actions": transitions.actions,
-            "stats": stats, "bonus_stats": bonus_stats, "times": times}  # fmt: skip
+            "stats": stats, "bonus_stats": bonus_stats, "times": times,
+            "threads": {"torch_threads": ppo_threads, "torch_threads_bonus_update": bonus_threads}}  # fmt: skip
 
 
 def _episode_stats(finished: list[tuple[float, float]]) -> dict:
@@ -506,7 +516,6 @@ def _metrics_row(
     seen: list[dict],
     filled: RolloutStorage,
     learned: dict,
-    threads: int,
     group: Group,
     tracker: RolloutTracker,
 ) -> dict:
@@ -533,7 +542,7 @@ def _metrics_row(
         "time_ppo_s": round(times["ppo_s"], 3),
         "time_bonus_update_s": round(times["bonus_update_s"], 3),
         "time_update_s": round(times["wall_s"], 3),  # the whole update: with --overlap less than its phases' sum
-        "torch_threads": threads,
+        **learned["threads"],  # PPO's and the bonus update's: more in the latter once an overlapped rollout ended
         **_cores_busy(times),
     }
     if group.distributed:
