@@ -198,6 +198,11 @@ class NavMap:
             return float("inf")
         return float(self.distance_field(a)[rcb[0], rcb[1]])
 
+    def locate(self, position: np.ndarray) -> tuple[int, np.ndarray]:
+        """Storey index and cell of a navigable position; a NavigationError says why it is not one."""
+        s, rc = self._locate(position)
+        return s.index, rc
+
     def _locate(self, position: np.ndarray) -> tuple[Storey, np.ndarray]:
         """Storey and cell of a navigable position, or a NavigationError saying why not."""
         p = np.asarray(position, dtype=np.float64)

@@ -1,0 +1,113 @@
+"""Geodesic distances to goals on analytic rooms with known shortest paths."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from meshes import box, room
+from test_navmap import CELL, R, build
+
+from eme_nav.errors import NavigationError
+from eme_nav.scene.navmap import NavMap
+from eme_nav.sim.geodesic import Geodesics
+
+
+def _l_room() -> NavMap:
+    """L = [0,1]x[0,6] ∪ [0,6]x[0,1], walls everywhere else."""
+    return build([
+        box((-0.1, -0.1, -0.2), (6.1, 6.1, 0.0)),
+        box((1.0, 1.0, 0), (6.1, 6.1, 2.5)),
+        box((-0.1, -0.1, 0), (0, 6.1, 2.5)),
+        box((0, -0.1, 0), (6.1, 0, 2.5)),
+        box((6.0, 0, 0), (6.1, 1.0, 2.5)),
+        box((0, 6.0, 0), (1.0, 6.1, 2.5)),
+    ])  # fmt: skip
+
+
+def _divided(door: bool) -> NavMap:
+    """Two 3 x 3 m rooms side by side, the wall at x = 3 with a doorway at y 1.0-1.9 or none."""
+    wall = [box((2.95, 0, 0), (3.05, 1.0, 2.5)), box((2.95, 1.9, 0), (3.05, 3, 2.5))] if door else [
+        box((2.95, 0, 0), (3.05, 3, 2.5))
+    ]  # fmt: skip
+    return build(room(0, 0, 6, 3) + wall)
+
+
+def _centre(nav: NavMap, p) -> np.ndarray:
+    """The point's cell centre on the floor (distances are between cell centres)."""
+    return nav.snap(np.array([*p[:2], 0.0]))
+
+
+@pytest.mark.parametrize("angle", [0.0, 13.3, 26.6, 36.0, 45.0, 63.4])  # 13.3° and 36°: the worst, between moves
+def test_in_the_open_the_geodesic_is_within_three_percent_of_the_straight_line(angle):
+    nav = build(room(0, 0, 8, 8))
+    a = _centre(nav, (1.0, 1.0))
+    b = _centre(nav, a[:2] + 5.5 * np.array([np.cos(np.radians(angle)), np.sin(np.radians(angle))]))
+    straight = np.linalg.norm(a[:2] - b[:2])
+    d = Geodesics(nav).distance(a, b)
+    assert straight - 1e-9 <= d <= 1.0276 * straight  # the 8-neighbour octile metric runs up to 8.2 % long
+    assert d == pytest.approx(Geodesics(nav).distance(b, a))
+
+
+def test_around_the_inner_corner_of_an_l_shaped_room():
+    nav = _l_room()
+    a, b = _centre(nav, (0.5, 5.5)), _centre(nav, (5.5, 0.5))
+    corner = np.array([1.0 - R, 1.0 - R])  # the agent's centre rounds the inner corner here
+    analytic = np.linalg.norm(a[:2] - corner) + np.linalg.norm(corner - b[:2])
+    geo = Geodesics(nav)
+    d = geo.distance(a, b)
+    assert d > 1.3 * np.linalg.norm(a[:2] - b[:2])  # far longer than the straight line through the wall
+    assert analytic - 2 * CELL <= d <= 1.0276 * analytic + 2 * CELL  # the corner is rounded on whole cells
+    path = geo.to_point(b).path(nav, a)
+    s = nav.storeys[0]
+    assert s.navigable[path[:, 0], path[:, 1]].all()
+    assert tuple(path[0]) == tuple(nav.world_to_cell(a)) and tuple(path[-1]) == tuple(nav.world_to_cell(b))
+    steps = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    assert steps.max() <= np.sqrt(5) + 1e-9 and steps.sum() * CELL == pytest.approx(d)
+
+
+def test_a_wall_with_a_door_leads_the_path_through_the_door_and_a_full_wall_blocks_it():
+    a, b = (1.0, 2.6, 0.0), (5.0, 2.6, 0.0)
+    opened = _divided(door=True)
+    geo = Geodesics(opened)
+    d = geo.distance(_centre(opened, a), _centre(opened, b))
+    # the agent's centre rounds the doorway's upper post on both faces of the 0.1 m wall
+    near, far = np.array([2.95 - R, 1.9 - R]), np.array([3.05 + R, 1.9 - R])
+    analytic = np.linalg.norm(np.array(a[:2]) - near) + np.linalg.norm(far - near) + np.linalg.norm(far - b[:2])
+    assert analytic - 2 * CELL <= d <= 1.0276 * analytic + 2 * CELL
+    path = geo.to_point(_centre(opened, b)).path(opened, _centre(opened, a))
+    at_wall = opened.cell_to_world(path)[np.abs(opened.cell_to_world(path)[:, 0] - 3.0) < 0.06]
+    assert at_wall.size and np.all((at_wall[:, 1] > 1.0) & (at_wall[:, 1] < 1.9))  # through the doorway
+    closed = _divided(door=False)
+    geo = Geodesics(closed)
+    assert geo.distance(_centre(closed, a), _centre(closed, b)) == np.inf
+    assert geo.to_point(_centre(closed, b)).path(closed, _centre(closed, a)).shape == (0, 2)
+
+
+def test_several_goal_cells_give_the_distance_to_the_nearest():
+    nav = _divided(door=True)
+    geo = Geodesics(nav)
+    goals = [_centre(nav, (0.6, 0.6)), _centre(nav, (5.4, 0.6))]
+    cells = np.array([nav.world_to_cell(g) for g in goals])
+    both = geo.to_cells(0, cells)
+    one, other = geo.to_point(goals[0]), geo.to_point(goals[1])
+    np.testing.assert_allclose(both.distance, np.minimum(one.distance, other.distance))
+    assert both.distance[tuple(cells[0])] == both.distance[tuple(cells[1])] == 0
+
+
+def test_another_storey_is_unreachable_and_fields_are_cached():
+    nav = build(room(0, 0, 5, 4, z=0.0, h=3.0) + room(0, 0, 5, 4, z=3.2, h=2.8) + [box((-0.1, -0.1, 6.0),
+                (5.1, 4.1, 6.2))])  # fmt: skip
+    geo = Geodesics(nav, cache_size=2)
+    goal = nav.snap(np.array([2.0, 2.0, 3.2]))
+    field = geo.to_point(goal)
+    assert field.storey == 1 and field.distance_at(nav, nav.snap(np.array([2.0, 2.0, 0.0]))) == np.inf
+    assert geo.to_point(goal) is field  # the same goal: the same field, not computed again
+    geo.to_point(nav.snap(np.array([1.0, 1.0, 3.2])))
+    geo.to_point(nav.snap(np.array([1.0, 1.0, 0.0])))
+    assert geo.to_point(goal) is not field  # the two used since pushed it out
+
+
+def test_a_goal_off_the_navigable_floor_is_refused():
+    nav = _divided(door=True)
+    with pytest.raises(NavigationError, match="not on a navigable cell"):
+        Geodesics(nav).to_point(np.array([3.0, 0.5, 0.0]))  # inside the wall
