@@ -422,6 +422,64 @@ def test_read_episodes_top_level_and_content(tmp_path):
         assert starts[1].position == (6.0, 4.5, 0.0) and starts[1].yaw_deg == pytest.approx(180)
 
 
+def test_pointnav_episodes_are_written_and_read_back_in_habitats_layout(tmp_path):
+    from eme_nav.scene.episodes import NavEpisode, read_episodes, write_episodes
+
+    episodes = [
+        NavEpisode("0", "train_000", (1.0, 2.0, 0.0), 30.0, goal=(4.0, -1.5, 0.0), success_distance=0.2,
+                   geodesic_distance=6.25, euclidean_distance=4.61),
+        NavEpisode("1", "train_001", (0.5, 0.5, 3.2), 300.0, goal=(2.0, 0.5, 3.2), geodesic_distance=1.5),
+    ]  # fmt: skip
+    files = {"train_000": "train/train_000/train_000.glb", "train_001": "train/train_001/train_001.glb"}
+    path = write_episodes(tmp_path / "val" / "val.json.gz", episodes, files)
+    with gzip.open(path, "rt") as f:
+        doc = json.load(f)
+    first = doc["episodes"][0]
+    assert first["scene_id"] == "train/train_000/train_000.glb" and first["goals"] == [
+        {"position": [4.0, 0.0, 1.5], "radius": 0.2}
+    ]  # habitat's frame: Y up
+    assert first["info"] == {"geodesic_distance": 6.25, "euclidean_distance": 4.61} and "goals_by_category" not in doc
+    back = read_episodes(path)
+    assert [b.task for b in back] == ["pointgoal", "pointgoal"]
+    for b, e in zip(back, episodes):
+        assert (b.scene, b.position, b.goal, b.success_distance) == (e.scene, e.position, e.goal, e.success_distance)
+        assert b.yaw_deg == pytest.approx(e.yaw_deg) and b.geodesic_distance == e.geodesic_distance
+    assert np.isnan(back[1].euclidean_distance)
+    with pytest.raises(SceneError, match="scene 'train_001' has no scene file"):
+        write_episodes(tmp_path / "x.json.gz", episodes, {"train_000": "a.glb"})
+
+
+def test_objectnav_episodes_share_their_goals_per_scene_and_category(tmp_path):
+    from eme_nav.scene.episodes import GoalObject, NavEpisode, read_episodes, write_episodes
+
+    chairs = (GoalObject("12", "chair", (3.0, 1.0, 0.5), ((2.5, 1.0, 0.0), (3.0, 0.2, 0.0))),
+              GoalObject("15", "chair", (6.0, 2.0, 0.5), ((6.0, 1.2, 0.0),)))  # fmt: skip
+    bed = (GoalObject("3", "bed", (1.0, 4.0, 0.3), ((1.0, 3.0, 0.0),)),)
+    episodes = [NavEpisode("0", "x", (0.0, 0.0, 0.0), 0.0, object_category="chair", objects=chairs),
+                NavEpisode("1", "x", (1.0, 0.0, 0.0), 90.0, object_category="chair", objects=chairs),
+                NavEpisode("2", "x", (1.0, 1.0, 0.0), 180.0, object_category="bed", objects=bed)]  # fmt: skip
+    path = write_episodes(tmp_path / "objectnav" / "val.json.gz", episodes, {"x": "scenes/x/x.glb"})
+    with gzip.open(path, "rt") as f:
+        doc = json.load(f)
+    assert sorted(doc["goals_by_category"]) == ["x.glb_bed", "x.glb_chair"]  # habitat's goals_key
+    assert all(e["goals"] == [] for e in doc["episodes"]) and doc["category_to_task_category_id"] == {
+        "bed": 0, "chair": 1
+    }  # fmt: skip
+    back = read_episodes(path)
+    assert [b.task for b in back] == ["objectgoal"] * 3
+    assert back[0].objects == chairs and back[2].objects == bed and back[1].object_category == "chair"
+    del doc["goals_by_category"]["x.glb_bed"]
+    _write_doc(tmp_path / "broken" / "val.json.gz", doc)
+    with pytest.raises(SceneError, match=r"episode 2 \('2'\).*goals_by_category\[x.glb_bed\]"):
+        read_episodes(tmp_path / "broken" / "val.json.gz")
+
+
+def _write_doc(path, doc):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with gzip.open(path, "wt") as f:
+        json.dump(doc, f)
+
+
 def test_bad_episode_files(tmp_path):
     from eme_nav.scene.episodes import read_episodes
 
