@@ -111,3 +111,52 @@ def test_a_goal_off_the_navigable_floor_is_refused():
     nav = _divided(door=True)
     with pytest.raises(NavigationError, match="not on a navigable cell"):
         Geodesics(nav).to_point(np.array([3.0, 0.5, 0.0]))  # inside the wall
+
+
+# ----------------------------------------------------------------------------- episodes and their metrics
+
+
+def test_spl_and_soft_spl_by_hand():
+    from eme_nav.sim.navigation import soft_spl, spl
+
+    assert spl(True, 4.0, 5.0) == pytest.approx(0.8) and spl(True, 4.0, 3.9) == 1.0 and spl(False, 4.0, 4.0) == 0.0
+    assert soft_spl(1.0, 4.0, 8.0) == pytest.approx(0.75 * 0.5)  # closed 3 of the 4 m, on a path twice the shortest
+    assert soft_spl(6.0, 4.0, 2.0) == 0.0  # ended farther than it started
+    assert spl(True, 0.0, 0.0) == soft_spl(0.0, 0.0, 0.0) == 1.0  # started on the goal and stayed
+
+
+def test_episodes_follow_habitats_rules_and_repeat_with_the_seed():
+    from eme_nav.sim.navigation import EpisodeRules, island_radius, sample_pointgoal_episode
+
+    nav = _divided(door=True)
+    geo = Geodesics(nav)
+    rules = EpisodeRules(min_geodesic=2.0, max_geodesic=6.0, min_island_radius=1.0)
+    rng = np.random.default_rng(0)
+    episodes = [sample_pointgoal_episode(nav, geo, rng, rules) for _ in range(60)]
+    d = np.array([e.geodesic_distance for e in episodes])
+    assert np.all((d >= 2.0) & (d <= 6.0))
+    for e in episodes[:10]:
+        assert e.geodesic_distance == geo.distance(e.start, e.goal) and nav.is_navigable(e.start)
+        assert e.euclidean_distance == pytest.approx(np.linalg.norm(e.start - e.goal)) and 0 <= e.yaw_deg < 360
+    ratio = d / np.array([e.euclidean_distance for e in episodes])
+    # in two rooms most pairs see each other (ratio ~1); the rule keeps few of them
+    drawn = []
+    while len(drawn) < 300:
+        a, b = nav.sample_navigable_point(rng), nav.sample_navigable_point(rng)
+        g = geo.distance(a, b)
+        if 2.0 <= g <= 6.0:
+            drawn.append(g / np.linalg.norm(a - b))
+    assert np.mean(np.array(drawn) < 1.1) > 0.6 and np.mean(ratio < 1.1) < 0.5 * np.mean(np.array(drawn) < 1.1)
+    again = sample_pointgoal_episode(nav, geo, np.random.default_rng(0), rules)
+    np.testing.assert_array_equal(again.start, episodes[0].start)
+    np.testing.assert_array_equal(again.goal, episodes[0].goal)
+    assert island_radius(nav, episodes[0].start) == pytest.approx(np.hypot(3 - R, 1.5 - R), abs=2 * CELL)
+
+
+def test_a_distance_range_the_map_cannot_hold_is_a_clear_error():
+    from eme_nav.sim.navigation import EpisodeRules, sample_pointgoal_episode
+
+    nav = _divided(door=True)
+    with pytest.raises(NavigationError, match=r"geodesic distance in \[20, 30\] m .*lower the distance range"):
+        sample_pointgoal_episode(nav, Geodesics(nav), np.random.default_rng(0),
+                                 EpisodeRules(min_geodesic=20, max_geodesic=30, max_draws=20))  # fmt: skip

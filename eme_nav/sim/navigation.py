@@ -1,0 +1,142 @@
+"""Goal-reaching episodes on the navigable map and their metrics (success, SPL, soft SPL).
+
+Episodes are drawn as habitat-lab's PointNav generator draws them
+(``habitat/datasets/pointnav/pointnav_generator.py`` in https://github.com/facebookresearch/habitat-lab):
+a goal on an island at least 1.5 m in radius, then up to 10 starts for it; a start is kept when it
+is on the goal's storey and island, its geodesic distance lies in the difficulty's range, and, so
+that few episodes are a straight line, when the geodesic / Euclidean ratio is at least 1.1 or,
+below that, with probability ``20 (ratio - 0.98)²`` (0.8-14 %). SPL is Anderson et al. 2018
+("On Evaluation of Embodied Navigation Agents", arXiv:1807.06757): success times the shortest
+path's length over the longer of it and the path taken; soft SPL (habitat-lab's ``SoftSPL``)
+replaces success by the share of the start's distance to the goal the agent closed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from eme_nav.errors import ConfigError, NavigationError
+from eme_nav.scene.navmap import NavMap
+from eme_nav.sim.geodesic import Geodesics, GoalField
+
+
+@dataclass(frozen=True)
+class EpisodeRules:
+    """How PointNav episodes are drawn; the defaults are habitat-lab's generator's.
+
+    Attributes:
+        min_geodesic / max_geodesic: the range of the start's geodesic distance to the goal (metres):
+            the episode's difficulty.
+        min_ratio: geodesic / Euclidean distance at or above which an episode is always kept; below it,
+            kept with probability ``20 (ratio - 0.98)²``.
+        retries_per_goal: starts drawn for one goal before another goal is drawn.
+        min_island_radius: the radius (metres, from the island's centre to its farthest cell) an island
+            needs for a start or a goal on it: no episodes on furniture tops or in closets.
+        max_draws: goals drawn before giving up (a clear error names the rules that could not be met).
+    """
+
+    min_geodesic: float = 1.0
+    max_geodesic: float = 30.0
+    min_ratio: float = 1.1
+    retries_per_goal: int = 10
+    min_island_radius: float = 1.5
+    max_draws: int = 2000
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.min_geodesic < self.max_geodesic:
+            raise ConfigError(
+                f"the episodes' geodesic range [{self.min_geodesic}, {self.max_geodesic}] m is empty: "
+                "need 0 <= min < max"
+            )
+        if self.min_ratio < 1 or self.retries_per_goal < 1 or self.max_draws < 1 or self.min_island_radius < 0:
+            raise ConfigError("episode rules need min_ratio >= 1, retries_per_goal >= 1, max_draws >= 1, "
+                              "min_island_radius >= 0")  # fmt: skip
+
+
+@dataclass(frozen=True)
+class PointGoalEpisode:
+    """A drawn episode: start and heading, goal, and their geodesic and Euclidean distances (metres)."""
+
+    start: np.ndarray
+    yaw_deg: float
+    goal: np.ndarray
+    geodesic_distance: float
+    euclidean_distance: float
+
+
+def straight_line_keep_probability(ratio: float) -> float:
+    """habitat's chance of keeping an episode whose geodesic / Euclidean ratio is under the threshold."""
+    return 20.0 * (ratio - 0.98) ** 2
+
+
+def island_radius(navmap: NavMap, position: np.ndarray) -> float:
+    """The radius of the island (connected navigable cells) under ``position``: its centre's distance
+    to its farthest cell, as habitat-sim's ``PathFinder.island_radius``."""
+    storey, rc = navmap.locate(position)
+    s = navmap.storeys[storey]
+    rows, cols = np.nonzero(s.component == s.component[rc[0], rc[1]])
+    xy = np.stack([cols, rows], axis=1) * s.cell_size
+    return float(np.sqrt(((xy - xy.mean(0)) ** 2).sum(1).max())) if xy.size else 0.0
+
+
+def sample_pointgoal_episode(
+    navmap: NavMap, geodesics: Geodesics, rng: np.random.Generator, rules: EpisodeRules = EpisodeRules()
+) -> PointGoalEpisode:
+    """One PointNav episode drawn by habitat's rules (module docstring); a NavigationError when
+    ``rules.max_draws`` goals gave none (the map is too small for the geodesic range, say)."""
+    radii: dict[tuple[int, int], float] = {}
+
+    def radius(p: np.ndarray) -> float:
+        storey, rc = navmap.locate(p)
+        key = (storey, int(navmap.storeys[storey].component[rc[0], rc[1]]))
+        if key not in radii:
+            radii[key] = island_radius(navmap, p)
+        return radii[key]
+
+    for _ in range(rules.max_draws):
+        goal = navmap.sample_navigable_point(rng)
+        if radius(goal) < rules.min_island_radius:
+            continue
+        field = geodesics.to_point(goal)
+        for _ in range(rules.retries_per_goal):
+            start = navmap.sample_navigable_point(rng)
+            kept = _compatible(navmap, field, start, goal, rng, rules)
+            if kept is not None and radius(start) >= rules.min_island_radius:
+                yaw = float(rng.uniform(0.0, 360.0))
+                return PointGoalEpisode(start, yaw, goal, kept, float(np.linalg.norm(start - goal)))
+    raise NavigationError(
+        f"no PointNav episode found in {rules.max_draws} goals x {rules.retries_per_goal} starts with a geodesic "
+        f"distance in [{rules.min_geodesic}, {rules.max_geodesic}] m on an island of radius >= "
+        f"{rules.min_island_radius} m ({navmap.navigable_area_m2:.1f} m² navigable): lower the distance range"
+    )
+
+
+def _compatible(
+    navmap: NavMap, field: GoalField, start: np.ndarray, goal: np.ndarray, rng: np.random.Generator,
+    rules: EpisodeRules,
+) -> float | None:  # fmt: skip
+    """habitat's ``is_compatible_episode``: the start's geodesic distance when it makes an episode, else None."""
+    d = field.distance_at(navmap, start)
+    if not (math.isfinite(d) and rules.min_geodesic <= d <= rules.max_geodesic):
+        return None
+    ratio = d / max(float(np.linalg.norm(start - goal)), 1e-9)
+    if ratio < rules.min_ratio and rng.random() > straight_line_keep_probability(ratio):
+        return None
+    return d
+
+
+def spl(success: bool, shortest: float, path_length: float) -> float:
+    """Success weighted by (normalised inverse) path length for one episode."""
+    longest = max(shortest, path_length)
+    return float(success) * (shortest / longest if longest > 0 else 1.0)
+
+
+def soft_spl(distance_at_end: float, shortest: float, path_length: float) -> float:
+    """habitat-lab's soft SPL: ``max(0, 1 - d_end / d_start)`` in place of success (1 when the start was
+    the goal)."""
+    progress = 1.0 if shortest <= 0 else max(0.0, 1.0 - distance_at_end / shortest)
+    longest = max(shortest, path_length)
+    return progress * (shortest / longest if longest > 0 else 1.0)
