@@ -7,7 +7,6 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
-import trimesh
 from gymnasium.utils.env_checker import check_env
 
 import eme_nav  # noqa: F401  (registers the ids)
@@ -19,35 +18,6 @@ from eme_nav.render.camera import CameraConfig
 from eme_nav.sim.simulator import SimConfig
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "scenes"
-
-
-def _box(extents, centre, name):
-    m = trimesh.creation.box(extents=extents)
-    m.apply_translation(centre)
-    m.visual.face_colors = np.r_[np.random.default_rng(len(name)).integers(40, 255, 3), 255]
-    return name, m
-
-
-@pytest.fixture(scope="module")
-def two_rooms(tmp_path_factory) -> Path:
-    """8 x 4 m, 2.5 m high, closed; an inner wall at x = 0 with a 1 m doorway; a textured wall."""
-    parts = [
-        _box((8.4, 4.4, 0.1), (0, 0, -0.05), "1_floor"),
-        _box((8.4, 4.4, 0.1), (0, 0, 2.55), "2_ceiling"),
-        _box((8.4, 0.2, 2.5), (0, 2.1, 1.25), "3_wall"),
-        _box((8.4, 0.2, 2.5), (0, -2.1, 1.25), "4_wall"),
-        _box((0.2, 4.4, 2.5), (4.1, 0, 1.25), "5_wall"),
-        _box((0.2, 4.4, 2.5), (-4.1, 0, 1.25), "6_wall"),
-        _box((0.2, 1.5, 2.5), (0, 1.25, 1.25), "7_wall"),
-        _box((0.2, 1.5, 2.5), (0, -1.25, 1.25), "8_wall"),
-        _box((0.8, 0.8, 0.75), (2.5, 1.0, 0.375), "9_table"),
-    ]
-    scene = trimesh.Scene()
-    for name, mesh in parts:
-        scene.add_geometry(mesh, node_name=name, geom_name=name)
-    path = tmp_path_factory.mktemp("scene") / "two_rooms.glb"
-    scene.export(path)
-    return path
 
 
 def small(**kw) -> EnvConfig:

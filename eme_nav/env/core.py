@@ -2,32 +2,48 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 from gymnasium import spaces
 from gymnasium.error import ResetNeeded
 
+from eme_nav.env.tasks import (
+    EXPLORE_REWARDS,
+    GOAL_REWARDS,
+    GoalState,
+    TaskConfig,
+    advance,
+    check_reward,
+    draw_episode,
+    goal_observation,
+    goal_reward,
+)
 from eme_nav.errors import ActionError, ConfigError
 from eme_nav.render.renderer import Views
 from eme_nav.scene.catalog import list_scenes
+from eme_nav.sim.agent import StepResult
+from eme_nav.sim.object_goals import OBJECTNAV_CATEGORIES
 from eme_nav.sim.simulator import Agent, SimConfig, Simulator, World
 
-REWARDS = ("none", "coverage")
+REWARDS = tuple(dict.fromkeys(EXPLORE_REWARDS + GOAL_REWARDS))
 
 
 @dataclass(frozen=True)
 class EnvConfig:
-    """An exploration task.
+    """A task on the simulator: exploration, or reaching a goal (:mod:`eme_nav.env.tasks`).
 
     Attributes:
         sim: agent, sensors, navigation and coverage settings.
         episode_steps: episode length; the episode is truncated after this many steps (Habitat's 500).
         semantic: add ``semantic`` (instance ids) and ``category`` images to the observation.
-        reward: ``"none"`` (reward-free: always 0) or ``"coverage"`` (newly explored m² per step,
-            times ``coverage_reward_scale``).
+        reward: exploration's ``"none"`` (reward-free: always 0) or ``"coverage"`` (newly explored m² per
+            step, times ``coverage_reward_scale``); a goal task's ``"dense"``, ``"sparse"``, ``"eme-script"``
+            or ``"none"``.
         coverage_reward_scale: multiplier of the coverage reward.
+        task: the task; a goal task has the STOP action whatever ``sim.actions.allow_stop`` says (STOP
+            is how its episodes succeed).
     """
 
     sim: SimConfig = field(default_factory=SimConfig)
@@ -35,14 +51,17 @@ class EnvConfig:
     semantic: bool = False
     reward: str = "none"
     coverage_reward_scale: float = 1.0
+    task: TaskConfig = field(default_factory=TaskConfig)
 
     def __post_init__(self) -> None:
         if not isinstance(self.episode_steps, (int, np.integer)) or self.episode_steps < 1:
             raise ConfigError(
                 f"(the episode length) must be an integer >= 1, got {self.episode_steps!r}", "episode_steps"
             )
-        if self.reward not in REWARDS:
-            raise ConfigError(f"must be one of {', '.join(REWARDS)}, got {self.reward!r}", "reward")
+        check_reward(self.task, self.reward)
+        if self.task.goal and not self.sim.actions.allow_stop:
+            actions = replace(self.sim.actions, allow_stop=True)
+            object.__setattr__(self, "sim", replace(self.sim, actions=actions))
 
 
 def observation_space(config: EnvConfig) -> spaces.Dict:
@@ -57,6 +76,12 @@ def observation_space(config: EnvConfig) -> spaces.Dict:
         big = np.iinfo(np.int32).max
         parts["semantic"] = spaces.Box(-1, big, (h, w, 1), np.int32)
         parts["category"] = spaces.Box(-1, big, (h, w, 1), np.int32)
+    if config.task.name == "pointgoal":
+        lo, hi = np.array([0.0, -np.pi], np.float32), np.array([1e4, np.pi], np.float32)
+        parts["pointgoal_with_gps_compass"] = spaces.Box(lo, hi, (2,), np.float32)
+    if config.task.name == "objectgoal":
+        parts["objectgoal"] = spaces.Box(0, len(OBJECTNAV_CATEGORIES) - 1, (1,), np.int64)
+        parts["objectgoal_onehot"] = spaces.Box(0.0, 1.0, (len(OBJECTNAV_CATEGORIES),), np.float32)
     return spaces.Dict(parts)
 
 
@@ -77,6 +102,7 @@ class ExploreCore:
         self._actions = action_space(config)
         self.steps = np.zeros(num_agents, np.int64)
         self.noise_seed: int | None = None  # set from the first reset(seed=...)
+        self.goals: list[GoalState | None] = [None] * num_agents  # a goal task's episode per agent
 
     @property
     def started(self) -> bool:
@@ -132,8 +158,27 @@ class ExploreCore:
         world = self.world_index(int(scene))
         if self._sim is None:  # shares the (growing) world list; its Noisy-TV noise follows the first seed given
             self._sim = Simulator(self._world_list, self.num_agents, self.config.sim, seed=self.noise_seed)
-        self.sim.reset_agent(i, world, rng, options.get("position"), options.get("yaw"))
+        position, yaw = options.get("position"), options.get("yaw")
+        if self.config.task.goal:
+            drawn = draw_episode(self._world_list[world], self.config.task, rng, options)
+            position, yaw, self.goals[i] = drawn.position, drawn.yaw, drawn.goal
+        elif "goal" in options or "object_category" in options:
+            raise ConfigError("reset options goal and object_category are for the pointgoal and objectgoal tasks")
+        self.sim.reset_agent(i, world, rng, position, yaw)
         self.steps[i] = 0
+
+    def move(self, actions: np.ndarray) -> tuple[list[StepResult], np.ndarray]:
+        """Every agent's step, and which episodes it ended (STOP; on a goal task also its own end)."""
+        before = [self.agent(i).state.position.copy() for i in range(self.num_agents)]
+        results = self.sim.move(actions)
+        self.steps += 1
+        ended = np.array([r.stopped for r in results])
+        for i, goal in enumerate(self.goals):
+            if goal is not None:
+                world = self._world_list[self.agent(i).world]
+                ended[i] = advance(goal, world, before[i], self.agent(i).state.position, results[i].stopped,
+                                   self.config.task, self.config.reward)  # fmt: skip
+        return results, ended
 
     def observe(self, agents: np.ndarray | None = None) -> Views:
         return self.sim.observe(rgb=True, semantic=self.config.semantic, agents=agents)
@@ -162,7 +207,15 @@ class ExploreCore:
             assert views.instance is not None and views.category is not None
             obs["semantic"] = views.instance[i][..., None]
             obs["category"] = views.category[i][..., None]
-        return obs
+        return {**obs, **self.goal_observation(i)}
+
+    def goal_observation(self, i: int) -> dict[str, np.ndarray]:
+        """Agent ``i``'s goal as it observes it (nothing on exploration)."""
+        goal = self.goals[i]
+        if goal is None:
+            return {}
+        a = self.agent(i)
+        return goal_observation(goal, a.state.position, a.state.yaw_deg)
 
     def info(self, i: int, collided: bool = False) -> dict:
         a = self.agent(i)
@@ -177,9 +230,14 @@ class ExploreCore:
             "collision": bool(collided),
             "scene": str(self.scene_paths[self._scene_of(a.world)]),
             "steps": int(self.steps[i]),
+            **(goal.metrics() if (goal := self.goals[i]) is not None else {}),
         }
 
-    def reward(self, i: int) -> float:
+    def reward(self, i: int, timed_out: bool = False) -> float:
+        """Agent ``i``'s reward for its last step (``timed_out``: the step ended its episode by truncation)."""
+        goal = self.goals[i]
+        if goal is not None:
+            return goal_reward(goal, self.config.task, self.config.reward, timed_out)
         if self.config.reward == "coverage":
             return float(self.agent(i).coverage.last_new_m2[0] * self.config.coverage_reward_scale)
         return 0.0

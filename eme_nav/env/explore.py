@@ -41,6 +41,8 @@ KEYWORDS: dict[str, tuple[type, tuple[str, ...]]] = {
     "noisy_tv": (bool, ("sim.noisy_tv",)),
     "semantic": (bool, ("semantic",)),
     "episode_steps": (int, ("episode_steps",)),
+    "task": (str, ("task.name",)),  # before reward: a goal task's rewards are checked against it
+    "success_distance": (float, ("task.success_distance",)),
     "reward": (str, ("reward",)),
 }
 _KINDS = {int: "an integer", float: "a number", bool: "True or False", str: "a string"}
@@ -80,6 +82,8 @@ def _build_config(config: EnvConfig | None, **keywords: Any) -> EnvConfig:
     """
     camera = CameraConfig(width=DEFAULT_RESOLUTION, height=DEFAULT_RESOLUTION)
     built = config or EnvConfig(sim=SimConfig(camera=camera))
+    if config is None and keywords.get("task") not in (None, "explore") and keywords.get("reward") is None:
+        keywords = {**keywords, "reward": "dense"}  # a goal task's default: habitat's reward
     for keyword, value in keywords.items():
         if value is None:
             continue
@@ -143,6 +147,8 @@ class ExploreEnv(gym.Env):
         noisy_tv: bool | None = None,
         semantic: bool | None = None,
         episode_steps: int | None = None,
+        task: str | None = None,
+        success_distance: float | None = None,
         reward: str | None = None,
         data_root: str | None = None,
         max_steps: int | None = None,
@@ -164,6 +170,8 @@ class ExploreEnv(gym.Env):
             noisy_tv=noisy_tv,
             semantic=semantic,
             episode_steps=episode_steps,
+            task=task,
+            success_distance=success_distance,
             reward=reward,
         )
         self.core = ExploreCore(scenes, 1, self.config, data_root)
@@ -202,15 +210,15 @@ class ExploreEnv(gym.Env):
 
     def step(self, action):
         actions = self.core.check_actions(np.asarray([action]))
-        result = self.core.sim.move(actions)[0]
-        self.core.steps[0] += 1
+        results, ended = self.core.move(actions)
+        result = results[0]
         views = self.core.observe()
         self._last_rgb = views.rgb[0]
-        terminated = bool(result.stopped)
+        terminated = bool(ended[0])
         truncated = bool(self.core.steps[0] >= self.config.episode_steps) and not terminated
         return (
             self.core.observation(views, 0),
-            self.core.reward(0),
+            self.core.reward(0, truncated),
             terminated,
             truncated,
             self.core.info(0, result.collided),

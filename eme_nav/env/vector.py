@@ -71,13 +71,11 @@ class ExploreVectorEnv(VectorEnv):
         if not self._rngs:
             raise RuntimeError("call reset() before step()")
         actions = self.core.check_actions(actions)
-        results = self.core.sim.move(actions)
-        self.core.steps += 1
+        results, terminated = self.core.move(actions)
         views = self.core.observe()
         collided = np.array([r.collided for r in results])
-        rewards = np.array([self.core.reward(i) for i in range(self.num_envs)], np.float32)
-        terminated = np.array([r.stopped for r in results])
         truncated = (self.core.steps >= self.config.episode_steps) & ~terminated
+        rewards = np.array([self.core.reward(i, bool(truncated[i])) for i in range(self.num_envs)], np.float32)
         obs = self._batch(views)
         infos = self._infos(collided)
         done = np.flatnonzero(terminated | truncated)
@@ -108,6 +106,9 @@ class ExploreVectorEnv(VectorEnv):
         if self.config.semantic:
             obs["semantic"] = views.instance[..., None]
             obs["category"] = views.category[..., None]
+        if self.config.task.goal:
+            goals = [self.core.goal_observation(i) for i in range(self.num_envs)]
+            obs.update({k: np.stack([g[k] for g in goals]) for k in goals[0]})
         return obs
 
     def _infos(self, collided: np.ndarray) -> dict[str, np.ndarray]:

@@ -21,7 +21,9 @@ from eme_nav.scene.mesh import Scene, combine_scenes
 from eme_nav.scene.navmap import NavConfig, NavMap, build_navmap
 from eme_nav.sim.agent import ActionConfig, AgentState, Mover, StepResult
 from eme_nav.sim.coverage import CoverageConfig, CoverageTracker, GridFrame
+from eme_nav.sim.geodesic import Geodesics
 from eme_nav.sim.noisy_tv import NoisyTVConfig, add_noisy_tv
+from eme_nav.sim.object_goals import OBJECTNAV_CATEGORIES, ObjectGoal, instances_of, object_goal
 
 
 @dataclass(frozen=True)
@@ -72,6 +74,8 @@ class World:
         self.mover = Mover(self.navmap, caster, config.actions)
         self.frame = GridFrame.from_navmap(self.navmap)
         self.sensor_height = config.camera.sensor_height
+        self.geodesics = Geodesics(self.navmap)  # the goals' distance fields, made when first asked for
+        self._object_goals: dict[str, list[ObjectGoal]] = {}
         if any(m.texture is not None for m in scene.materials):
             release_freed_memory()  # decoded full-size textures were shrunk (a full gc costs ~1 s, so only then)
 
@@ -95,6 +99,18 @@ class World:
         seen = self.view_clearance(position, yaws)
         open_ = np.flatnonzero(seen >= clearance)
         return float(yaws[open_[0]] if open_.size else yaws[np.argmax(seen)])
+
+    def object_goals(self, category: str) -> list[ObjectGoal]:
+        """The scene's instances of ``category`` that some navigable cell sees (made once per category)."""
+        if category not in self._object_goals:
+            goals = (object_goal(self.scene, self.navmap, self.caster, i, self.sensor_height)
+                     for i in instances_of(self.scene, category))  # fmt: skip
+            self._object_goals[category] = [g for g in goals if g is not None]
+        return self._object_goals[category]
+
+    def goal_categories(self) -> list[str]:
+        """ObjectNav's categories (habitat's MP3D list, in its order) this scene has a goal object of."""
+        return [c for c in OBJECTNAV_CATEGORIES if self.object_goals(c)]
 
     @classmethod
     def load(cls, path: str | Path, config: SimConfig = SimConfig()) -> World:

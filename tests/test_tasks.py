@@ -1,0 +1,117 @@
+"""The goal tasks (PointGoal, ObjectGoal) on real meshes: spaces, goals, metrics, rewards and bad input."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from test_env import small
+
+import eme_nav  # noqa: F401  (registers the ids)
+from eme_nav.env.explore import ExploreEnv
+from eme_nav.env.tasks import TaskConfig
+from eme_nav.env.vector import ExploreVectorEnv
+from eme_nav.errors import ConfigError, NavigationError
+from eme_nav.scene.catalog import shipped_scenes_dir
+from eme_nav.sim.object_goals import OBJECTNAV_CATEGORIES
+
+HOUSE = shipped_scenes_dir() / "train" / "train_000" / "train_000.glb"
+LEFT, RIGHT = (-2.0, -1.0, 0.0), (2.0, -1.0, 0.0)  # the two rooms of two_rooms, the doorway at x = 0, |y| < 0.5
+
+
+def pointgoal(**kw):
+    return small(task=TaskConfig("pointgoal"), reward=kw.pop("reward", "dense"), **kw)
+
+
+def test_pointgoal_env_passes_the_checker_and_has_stop(two_rooms):
+    env = ExploreEnv(two_rooms, pointgoal(episode_steps=20))
+    check_env(env, skip_render_check=True)
+    assert env.action_space.n == 4 and env.config.sim.actions.allow_stop
+    obs, info = env.reset(seed=0)
+    assert obs["pointgoal_with_gps_compass"].shape == (2,) and math.isfinite(info["distance_to_goal"])
+    made = gym.make("eme_nav/PointNav-v0", scenes=str(two_rooms), resolution=32)
+    assert made.unwrapped.config.task.name == "pointgoal" and made.unwrapped.config.reward == "dense"
+
+
+def test_the_goal_is_observed_in_the_agents_frame_and_measured_geodesically(two_rooms):
+    env = ExploreEnv(two_rooms, pointgoal())
+    obs, info = env.reset(seed=0, options={"position": LEFT, "yaw": 90.0, "goal": RIGHT})
+    rho, phi = obs["pointgoal_with_gps_compass"]
+    assert rho == pytest.approx(4.0, abs=0.01) and phi == pytest.approx(-math.pi / 2, abs=1e-3)  # to the right
+    # around the doorway's post at (0, -0.5): longer than the straight line
+    assert info["distance_to_goal"] > 4.0 and info["distance_to_goal"] == pytest.approx(
+        2 * math.hypot(2.0, 0.5 - 0.1) + 0.2, abs=0.15
+    )
+    obs, reward, terminated, truncated, info2 = env.step(2)  # turn right: now facing the goal (-X is behind)
+    assert not terminated and reward == pytest.approx(-0.01)  # no closer, the slack
+    obs, reward, *_, info3 = env.step(0)  # forward, towards the goal
+    assert info3["distance_to_goal"] < info2["distance_to_goal"] and reward == pytest.approx(
+        info2["distance_to_goal"] - info3["distance_to_goal"] - 0.01, abs=1e-6
+    )
+    assert info3["path_length"] == pytest.approx(0.25, abs=1e-6)
+    *_, terminated, truncated, end = env.step(3)  # STOP far from the goal: the episode ends, unsuccessful
+    assert terminated and not end["success"] and end["spl"] == 0.0 and 0 < end["soft_spl"] < 0.1
+
+
+def test_stop_at_the_goal_succeeds_with_spl_one(two_rooms):
+    env = ExploreEnv(two_rooms, pointgoal())
+    near = (LEFT[0] + 0.1, LEFT[1], 0.0)
+    env.reset(seed=0, options={"position": LEFT, "yaw": 0.0, "goal": near})
+    *_, reward, terminated, _, info = env.step(3)
+    assert terminated and info["success"] and info["spl"] == 1.0 and reward == pytest.approx(2.5 - 0.01)
+
+
+def test_the_sparse_and_the_eme_script_rewards(two_rooms):
+    env = ExploreEnv(two_rooms, pointgoal(reward="sparse"))
+    env.reset(seed=0, options={"position": LEFT, "yaw": 0.0, "goal": RIGHT})
+    assert [env.step(a)[1] for a in (0, 1, 2)] == [0.0, 0.0, 0.0]
+    env = ExploreEnv(two_rooms, pointgoal(reward="eme-script", episode_steps=3))
+    env.reset(seed=0, options={"position": LEFT, "yaw": 0.0, "goal": (LEFT[0] + 0.6, LEFT[1], 0.0)})
+    _, reward, terminated, _, info = env.step(0)  # 0.35 m from the goal: within the script's 0.5 m
+    assert terminated and info["success"] and reward == pytest.approx(100 - info["distance_to_goal"])
+    env.reset(seed=0, options={"position": LEFT, "yaw": 180.0, "goal": RIGHT})
+    rewards = [env.step(1)[1:4] for _ in range(3)]
+    assert rewards[-1][2] and rewards[-1][0] == pytest.approx(-50 - env.core.goals[0].distance)
+
+
+def test_drawn_episodes_keep_the_difficulty_and_the_vector_env_reports_the_metrics(two_rooms):
+    from eme_nav.sim.navigation import EpisodeRules
+
+    rules = EpisodeRules(min_geodesic=3.0, max_geodesic=6.0)
+    config = small(task=TaskConfig("pointgoal", episodes=rules), reward="dense", episode_steps=4)
+    envs = ExploreVectorEnv(3, two_rooms, config)
+    obs, info = envs.reset(seed=1)
+    assert obs["pointgoal_with_gps_compass"].shape == (3, 2)
+    assert np.all((info["distance_to_goal"] >= 3.0) & (info["distance_to_goal"] <= 6.0))
+    for _ in range(4):
+        obs, _, _, truncated, info = envs.step(np.zeros(3, np.int64))
+    assert truncated.all() and set(info["final_info"]) >= {"success", "spl", "soft_spl", "path_length"}
+
+
+def test_objectgoal_on_a_shipped_house():
+    env = gym.make("eme_nav/ObjectNav-v0", scenes=str(HOUSE), resolution=32)
+    check_env(env.unwrapped, skip_render_check=True)
+    obs, info = env.reset(seed=0, options={"object_category": "toilet"})
+    index = OBJECTNAV_CATEGORIES.index("toilet")
+    assert obs["objectgoal"].tolist() == [index] and obs["objectgoal_onehot"].argmax() == index
+    assert 1.0 <= info["distance_to_goal"] <= 30.0
+    world = env.unwrapped.core.world(0)
+    assert "toilet" in world.goal_categories() and "bed" not in world.goal_categories()
+
+
+def test_bad_goals_are_clear_errors(two_rooms):
+    env = ExploreEnv(two_rooms, pointgoal())
+    with pytest.raises(NavigationError, match=r"goal \[9.0, 0.0, 0.0\] is off the navigable map"):
+        env.reset(seed=0, options={"position": LEFT, "goal": (9.0, 0.0, 0.0)})
+    with pytest.raises(ConfigError, match="object_category"):
+        env.reset(seed=0, options={"goal": RIGHT, "object_category": "chair"})
+    with pytest.raises(ConfigError, match="'coverage' is not a reward of the pointgoal task"):
+        pointgoal(reward="coverage")
+    with pytest.raises(ConfigError, match="goal and object_category are for"):
+        ExploreEnv(two_rooms, small()).reset(seed=0, options={"goal": RIGHT})
+    objects = ExploreEnv(HOUSE, small(task=TaskConfig("objectgoal"), reward="sparse"))
+    with pytest.raises(NavigationError, match="no goal object of category 'bed'.*toilet"):
+        objects.reset(seed=0, options={"object_category": "bed"})
