@@ -115,3 +115,38 @@ def test_bad_goals_are_clear_errors(two_rooms):
     objects = ExploreEnv(HOUSE, small(task=TaskConfig("objectgoal"), reward="sparse"))
     with pytest.raises(NavigationError, match="no goal object of category 'bed'.*toilet"):
         objects.reset(seed=0, options={"object_category": "bed"})
+
+
+def test_the_shortest_path_oracle_succeeds_with_an_spl_near_one(two_rooms):
+    from eme_nav.agents import ShortestPathAgent, run_episodes
+    from eme_nav.sim.navigation import EpisodeRules
+
+    rules = EpisodeRules(min_geodesic=2.0, max_geodesic=8.0)
+    envs = ExploreVectorEnv(2, two_rooms, small(task=TaskConfig("pointgoal", episodes=rules), reward="dense",
+                                                episode_steps=200))  # fmt: skip
+    results = run_episodes(ShortestPathAgent(), envs, 3, seed=0)
+    assert len(results) == 6 and all(r.success == 1.0 for r in results)
+    spl = np.array([r.spl for r in results])
+    assert spl.min() > 0.9 and np.all(spl <= 1.0)  # the grid and 0.25 m steps with 10° turns cost a little
+    assert all(r.distance_to_goal <= 0.2 and r.steps < 200 for r in results)
+    with pytest.raises(RuntimeError, match="needs a goal task"):
+        ShortestPathAgent().reset(ExploreVectorEnv(1, two_rooms, small()))
+    from eme_nav.agents import agents_for
+
+    assert "shortest-path" in agents_for("pointgoal") and "shortest-path" not in agents_for("explore")
+
+
+def test_objectgoal_reference_agents_on_a_shipped_house():
+    """Frontier exploration until the category shows, then the path, finds the goal; random seldom does."""
+    from eme_nav.agents import FrontierAgent, RandomAgent, run_episodes
+
+    config = small(task=TaskConfig("objectgoal"), reward="sparse", semantic=True, episode_steps=300)
+    found = run_episodes(FrontierAgent(), ExploreVectorEnv(2, HOUSE, config), 2, seed=0)
+    assert np.mean([r.success for r in found]) >= 0.75 and np.mean([r.spl for r in found]) > 0.5
+    wandered = run_episodes(RandomAgent(), ExploreVectorEnv(2, HOUSE, config), 2, seed=0)
+    assert np.mean([r.success for r in wandered]) < np.mean([r.success for r in found])
+    assert all(r.steps == 300 or r.success == 1.0 for r in wandered)  # it stops only on arriving
+    blind = ExploreVectorEnv(1, HOUSE, small(task=TaskConfig("objectgoal"), reward="sparse"))
+    blind.reset(seed=0)
+    with pytest.raises(RuntimeError, match="semantic=True"):
+        FrontierAgent().reset(blind)

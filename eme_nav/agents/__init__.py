@@ -1,11 +1,13 @@
-"""Reference agents that learned coverage is read against: ``random`` (floor) and ``frontier`` (ceiling).
+"""Reference agents that learned policies are read against: ``random`` (floor) and ``frontier`` (ceiling) for
+coverage, and on the goal tasks the ``shortest-path`` oracle (SPL's check).
 
-Both act on an :class:`~eme_nav.env.vector.ExploreVectorEnv` through one small interface, and
+They act on an :class:`~eme_nav.env.vector.ExploreVectorEnv` through one small interface, and
 :func:`run_episodes` runs whole episodes of any of them (or of a learner wrapped the same way).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -13,6 +15,7 @@ import numpy as np
 
 from eme_nav.agents.frontier import FrontierAgent, FrontierConfig
 from eme_nav.agents.random_agent import RandomAgent
+from eme_nav.agents.shortest_path import ShortestPathAgent
 from eme_nav.env.vector import ExploreVectorEnv
 
 __all__ = [
@@ -20,8 +23,11 @@ __all__ = [
     "EpisodeResult",
     "FrontierAgent",
     "FrontierConfig",
+    "GOAL_AGENTS",
     "RandomAgent",
     "ReferenceAgent",
+    "ShortestPathAgent",
+    "agents_for",
     "run_episodes",
 ]
 
@@ -36,12 +42,24 @@ class ReferenceAgent(Protocol):
         """(num_envs,) int64 actions for the current observations and infos (batched, as ``env.step`` returns)."""
 
 
+#: The agents of every task (exploration and the goal tasks).
 AGENTS: dict[str, type[ReferenceAgent]] = {"random": RandomAgent, "frontier": FrontierAgent}
+#: The agents of the goal tasks only.
+GOAL_AGENTS: dict[str, type[ReferenceAgent]] = {"shortest-path": ShortestPathAgent}
+
+
+def agents_for(task: str) -> dict[str, type[ReferenceAgent]]:
+    """The reference agents that run on ``task``."""
+    return AGENTS if task == "explore" else {**AGENTS, **GOAL_AGENTS}
+
+
+_NAVIGATION = ("success", "spl", "soft_spl", "distance_to_goal", "path_length")
 
 
 @dataclass(frozen=True)
 class EpisodeResult:
-    """One finished episode's coverage, as the ``final_info`` of its last step reports it."""
+    """One finished episode's coverage and, on a goal task, its navigation metrics (NaN on exploration), as the
+    ``final_info`` of its last step reports them."""
 
     env: int  # index of the env in the vector env
     episode: int  # 0-based episode number within that env
@@ -50,6 +68,11 @@ class EpisodeResult:
     explored_m2: float
     explorable_m2: float
     steps: int
+    success: float = math.nan
+    spl: float = math.nan
+    soft_spl: float = math.nan
+    distance_to_goal: float = math.nan
+    path_length: float = math.nan
 
 
 def run_episodes(
@@ -91,6 +114,7 @@ def run_episodes(
                         explored_m2=float(final["explored_m2"][i]),
                         explorable_m2=float(final["explorable_m2"][i]),
                         steps=int(final["steps"][i]),
+                        **{k: float(final[k][i]) for k in _NAVIGATION if k in final},
                     )
                 )
                 if bar is not None:

@@ -1,5 +1,9 @@
 """Classical frontier exploration on the true navigable map: the strong reference for learned coverage.
 
+On ObjectGoal it explores so until the goal category first shows in its semantic view, then takes the
+shortest path to the category's view points and stops there (the classical modular ObjectNav agent, with a
+perfect detector).
+
 Each agent drives to its nearest frontier (explorable cells it has not yet explored that touch
 its explored area, read from its own coverage tracker, i.e. the very coverage being measured)
 along the shortest grid path, with the learner's actions (forward, turn left, turn right). It
@@ -17,12 +21,12 @@ from scipy import ndimage
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
+from eme_nav.agents.shortest_path import ShortestPathAgent
+from eme_nav.agents.steering import LEFT, continuous_cell, steer
 from eme_nav.env.vector import ExploreVectorEnv
 from eme_nav.scene.navmap import NavMap
-from eme_nav.sim.agent import ACTIONS
 from eme_nav.sim.simulator import Agent
 
-FORWARD, LEFT, RIGHT = ACTIONS["move_forward"], ACTIONS["turn_left"], ACTIONS["turn_right"]
 _EIGHT = np.ones((3, 3), bool)
 
 
@@ -88,15 +92,24 @@ class FrontierAgent:
         self._regions: dict[tuple[int, int, int], _Region] = {}
         self._plans: list[_Plan | None] = []
         self._given_up: list[np.ndarray | None] = []
+        self._seen = np.zeros(0, bool)  # ObjectGoal: the goal category has shown in the env's view this episode
+        self._oracle = ShortestPathAgent()
 
     def reset(self, env: ExploreVectorEnv, seed: int | None = None) -> None:
         """Bind to ``env`` (already reset); ``seed`` is unused: the policy is deterministic."""
         if not env.core.started:
             raise RuntimeError("reset the env before the agent: the agent reads its simulator")
+        if env.config.task.name == "objectgoal":
+            if not env.config.semantic:
+                raise RuntimeError(
+                    "on ObjectGoal the frontier agent looks for the category: give the env semantic=True"
+                )
+            self._oracle.reset(env)
         self._env = env
         self._regions = {}
         self._plans = [None] * env.num_envs
         self._given_up = [None] * env.num_envs
+        self._seen = np.zeros(env.num_envs, bool)
 
     def act(self, obs: dict[str, np.ndarray], info: dict) -> np.ndarray:
         if self._env is None:
@@ -113,8 +126,23 @@ class FrontierAgent:
             if steps[i] == 0:
                 self._plans[i] = None
                 self._given_up[i] = None
+                self._seen[i] = False
+            if self._env.config.task.name == "objectgoal" and (self._seen[i] or self._sees_goal(i, obs)):
+                self._seen[i] = True
+                actions[i] = self._oracle.action(i)
+                continue
             actions[i] = self._act_one(i, agent, sim.worlds[agent.world].navmap, bool(collided[i] and steps[i] > 0))
         return actions
+
+    def _sees_goal(self, i: int, obs: dict[str, np.ndarray]) -> bool:
+        """Whether env ``i``'s semantic view shows its goal category."""
+        assert self._env is not None
+        core = self._env.core
+        goal = core.goals[i]
+        assert goal is not None and goal.category is not None  # an ObjectGoal episode
+        names = core.sim.worlds[core.agent(i).world].scene.category_names
+        ids = [c for c, name in names.items() if name == goal.category]
+        return bool(np.isin(obs["category"][i], ids).any())
 
     def _act_one(self, i: int, agent: Agent, nav: NavMap, collided: bool) -> int:
         cfg = self.config
@@ -123,7 +151,7 @@ class FrontierAgent:
         given_up = self._given_up[i]
         if given_up is None:
             given_up = self._given_up[i] = np.zeros(nav.shape, bool)
-        pos_rc = (agent.state.position[1::-1] - nav.origin[::-1]) / nav.config.cell_size  # continuous (row, col)
+        pos_rc = continuous_cell(nav, agent.state.position)
         plan = self._plans[i]
         keep_goal = None
         if plan is not None:
@@ -141,7 +169,7 @@ class FrontierAgent:
             self._plans[i] = plan
         if plan is None:
             return LEFT  # no frontier left: coverage is complete, keep looking around
-        return self._steer(plan, pos_rc, agent.state.yaw_deg, region.mask, nav)
+        return self._steer(plan, pos_rc, agent.state.yaw_deg, region.mask)
 
     def _region(self, agent: Agent, nav: NavMap) -> _Region:
         """The step graph of the start's component, built once per (world, storey, component)."""
@@ -214,21 +242,14 @@ class FrontierAgent:
         plan.progress += k
         return bool(d[k] * nav.config.cell_size <= self.config.off_path)
 
-    def _steer(self, plan: _Plan, pos_rc: np.ndarray, yaw_deg: float, mask: np.ndarray, nav: NavMap) -> int:
+    def _steer(self, plan: _Plan, pos_rc: np.ndarray, yaw_deg: float, mask: np.ndarray) -> int:
         """Turn toward the farthest path cell within the lookahead in straight line of sight; else go."""
         p = plan.progress
         ahead = np.flatnonzero((plan.arc > plan.arc[p]) & (plan.arc <= plan.arc[p] + self.config.lookahead))
         if ahead.size == 0:
             ahead = np.array([min(p + 1, len(plan.path) - 1)])
-        ends = plan.path[ahead] + 0.5
-        visible = _line_of_sight(mask, pos_rc, ends)
-        target = ends[np.flatnonzero(visible)[-1]] if visible.any() else ends[0]
-        dr, dc = target - pos_rc
-        error = (math.degrees(math.atan2(dr, dc)) - yaw_deg + 180.0) % 360.0 - 180.0
         assert self._env is not None  # act() checked it
-        if abs(error) <= 0.5 * self._env.config.sim.actions.turn_angle:
-            return FORWARD
-        return LEFT if error > 0 else RIGHT
+        return steer(pos_rc, yaw_deg, plan.path[ahead] + 0.5, mask, self._env.config.sim.actions.turn_angle)
 
     def _give_up(self, i: int, goal: int, nav: NavMap) -> None:
         """Mark a disk around a goal the agent keeps bumping into short of, so it is not chosen again."""
@@ -239,14 +260,3 @@ class FrontierAgent:
         given_up = self._given_up[i]
         assert given_up is not None  # _act_one makes it before any plan exists
         given_up[rs, cs] |= (rr - r) ** 2 + (cc - c) ** 2 <= k * k
-
-
-def _line_of_sight(mask: np.ndarray, start: np.ndarray, ends: np.ndarray) -> np.ndarray:
-    """(M,) whether the straight segments from ``start`` to ``ends`` (continuous row, col) stay on ``mask``.
-
-    Sampled every half cell, the resolution of the mover's own map check.
-    """
-    span = np.linalg.norm(ends - start, axis=1).max()
-    t = np.linspace(0.0, 1.0, int(math.ceil(2 * span)) + 2)
-    pts = np.floor(start + t[None, :, None] * (ends - start)[:, None, :]).astype(np.int64)
-    return mask[pts[..., 0], pts[..., 1]].all(axis=1)
