@@ -19,6 +19,7 @@ LAYERS = [
     "errors",
     "options",
     "records",
+    "statistics",
     "scene",
     "render",
     "sim",

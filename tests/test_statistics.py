@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.stats import norm
 
-from eme_nav.jobs.statistics import (
+from eme_nav.statistics import (
     CONFIDENCE,
     REPLICATES,
     SEED,
@@ -156,3 +156,18 @@ def test_probability_of_improvement_is_the_mann_whitney_u_averaged_over_houses()
         improvement_estimate(x, z[:, :1])
     with pytest.raises(ValueError, match="non-empty"):
         interval_estimate(np.zeros((0, 3)))
+
+
+def test_grouped_mean_resamples_each_group_within_itself():
+    from eme_nav.statistics import grouped_mean_estimate
+
+    constant = [np.full(3, 0.2), np.full(7, 0.9)]  # no spread inside a group: no spread in the replicates
+    mean, (low, high) = grouped_mean_estimate(constant)
+    assert (
+        mean == pytest.approx((3 * 0.2 + 7 * 0.9) / 10) and low == pytest.approx(mean) and high == pytest.approx(mean)
+    )
+    spread = [np.array([0.0, 1.0, 0.0, 1.0, 1.0]), np.array([0.5, 0.7])]
+    mean, (low, high) = grouped_mean_estimate(spread)
+    assert low < mean < high and (low, high) == tuple(grouped_mean_estimate(spread)[1])  # seeded: the same again
+    with pytest.raises(ValueError, match="at least one value"):
+        grouped_mean_estimate([[]])

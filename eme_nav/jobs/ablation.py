@@ -22,8 +22,8 @@ from eme_nav.errors import ConfigError
 from eme_nav.jobs.explore_config import finished_seeds, saved_config
 from eme_nav.jobs.explore_results import EVALUATIONS, BenchmarkSummary
 from eme_nav.jobs.explore_summary import summarize
-from eme_nav.jobs.statistics import improvement_estimate, interval_estimate
 from eme_nav.records import to_json
+from eme_nav.statistics import improvement_estimate, interval_estimate
 from eme_nav.viz.plots import plot_intervals
 
 HEADER = [

@@ -8,7 +8,7 @@ with seed ``s`` and is evaluated with eval seed ``s`` — the same start poses f
 so seeds are paired across methods.
 
 Methods are compared on a (seeds x test houses) score matrix with the IQM, stratified-bootstrap
-intervals and the probability of improvement (:mod:`eme_nav.jobs.statistics`).
+intervals and the probability of improvement (:mod:`eme_nav.statistics`).
 
 Every job (one method and seed, or the side-by-side speed measurement) writes its results
 atomically into its own folder and is skipped when they exist, so a killed benchmark picks up

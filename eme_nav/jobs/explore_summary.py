@@ -1,6 +1,6 @@
 """A benchmark's results gathered from its job folders into one summary: per method the score
 matrix (seeds x test houses), IQM and mean with stratified-bootstrap intervals, P(improvement) over
-the baselines, held-out curves, update sizes and training curves (:mod:`eme_nav.jobs.statistics`)."""
+the baselines, held-out curves, update sizes and training curves (:mod:`eme_nav.statistics`)."""
 
 from __future__ import annotations
 
@@ -26,7 +26,7 @@ from eme_nav.jobs.explore_results import (
     Statistics,
     TrainingCurve,
 )
-from eme_nav.jobs.statistics import (
+from eme_nav.statistics import (
     CONFIDENCE,
     REPLICATES,
     SEED,

@@ -81,6 +81,22 @@ def interval_estimate(
     return float(statistic(m)), percentile_interval(statistic(stratified_resample(m, rng, replicates)), confidence)
 
 
+def grouped_mean_estimate(
+    groups: list, replicates: int = REPLICATES, seed: int = SEED, confidence: float = CONFIDENCE
+) -> tuple[float, list[float]]:
+    """The mean of every value pooled, with a bootstrap interval that resamples each group (a scene's
+    episodes, of any count) within itself: the stratified bootstrap for groups of unequal sizes."""
+    arrays = [np.asarray(g, float).ravel() for g in groups if np.size(g)]
+    if not arrays:
+        raise ValueError("grouped_mean_estimate needs at least one value")
+    rng = np.random.default_rng(seed)
+    total = np.zeros(replicates)
+    for a in arrays:
+        total += a[rng.integers(0, a.size, size=(replicates, a.size))].sum(1)
+    pooled = np.concatenate(arrays)
+    return float(pooled.mean()), percentile_interval(total / pooled.size, confidence)
+
+
 def probability_of_improvement(x, y) -> np.ndarray:
     """P(X > Y): per house, the share of (x seed, y seed) pairs where x wins, ties counting a half
     (the Mann-Whitney U over ``seeds_x * seeds_y``), averaged over houses.
