@@ -150,3 +150,14 @@ def test_objectgoal_reference_agents_on_a_shipped_house():
     blind.reset(seed=0)
     with pytest.raises(RuntimeError, match="semantic=True"):
         FrontierAgent().reset(blind)
+
+
+def test_without_auto_reset_an_ended_episode_stands_still(two_rooms):
+    envs = ExploreVectorEnv(2, two_rooms, pointgoal(episode_steps=5), autoreset=False)
+    envs.reset(seed=0, options={"starts": [{"position": LEFT, "yaw": 0.0, "goal": RIGHT}] * 2})
+    _, _, terminated, _, _ = envs.step(np.array([3, 0]))  # env 0 stops at once
+    assert terminated.tolist() == [True, False]
+    for _ in range(5):
+        _, reward, terminated, truncated, info = envs.step(np.array([0, 0]))
+        assert reward[0] == 0.0 and not terminated[0] and not truncated[0]
+    assert info["steps"].tolist() == [1, 5] and info["path_length"][0] == 0.0 and info["path_length"][1] > 0

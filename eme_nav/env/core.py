@@ -167,14 +167,16 @@ class ExploreCore:
         self.sim.reset_agent(i, world, rng, position, yaw)
         self.steps[i] = 0
 
-    def move(self, actions: np.ndarray) -> tuple[list[StepResult], np.ndarray]:
-        """Every agent's step, and which episodes it ended (STOP; on a goal task also its own end)."""
+    def move(self, actions: np.ndarray, still: np.ndarray | None = None) -> tuple[list[StepResult], np.ndarray]:
+        """Every agent's step but those ``still`` marks (their episodes ended, nothing reset them), and which
+        episodes it ended (STOP; on a goal task also its own end)."""
+        moving = np.ones(self.num_agents, bool) if still is None else ~np.asarray(still, bool)
         before = [self.agent(i).state.position.copy() for i in range(self.num_agents)]
-        results = self.sim.move(actions)
-        self.steps += 1
+        results = self.sim.move(actions, np.flatnonzero(moving))
+        self.steps += moving
         ended = np.array([r.stopped for r in results])
         for i, goal in enumerate(self.goals):
-            if goal is not None:
+            if goal is not None and moving[i]:
                 world = self._world_list[self.agent(i).world]
                 ended[i] = advance(goal, world, before[i], self.agent(i).state.position, results[i].stopped,
                                    self.config.task, self.config.reward)  # fmt: skip

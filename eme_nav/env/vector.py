@@ -22,7 +22,8 @@ class ExploreVectorEnv(VectorEnv):
     """``num_envs`` agents over the same scene list; each draws its own scene at every reset.
 
     With ``autoreset=False`` finished episodes are left as they are (``AutoresetMode.DISABLED``):
-    the simulator still holds each agent's path and explored map, e.g. for drawing them.
+    the simulator still holds each agent's path and explored map, e.g. for drawing them, and an agent
+    whose episode ended stands still (its info keeps the episode's end) until ``reset``.
     ``reset(options={"starts": [{"position": ..., "yaw": ...}, ...]})`` starts each env where its
     entry says (one per env; habitat's episode starts in evaluation).
     """
@@ -48,6 +49,7 @@ class ExploreVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self._rngs: list[np.random.Generator] = []
+        self._ended = np.zeros(self.num_envs, bool)  # without auto-reset: episodes that ended since the reset
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None):
         if seed is not None and self.core.noise_seed is None:
@@ -64,6 +66,7 @@ class ExploreVectorEnv(VectorEnv):
             )
         for i in range(self.num_envs):
             self.core.reset_agent(i, self._rngs[i], {**(options or {}), **starts[i]} if starts is not None else options)
+        self._ended[:] = False
         views = self.core.observe()
         return self._batch(views), self._infos(np.zeros(self.num_envs, bool))
 
@@ -71,11 +74,17 @@ class ExploreVectorEnv(VectorEnv):
         if not self._rngs:
             raise RuntimeError("call reset() before step()")
         actions = self.core.check_actions(actions)
-        results, terminated = self.core.move(actions)
+        still = None if self.autoreset else self._ended.copy()
+        results, terminated = self.core.move(actions, still)
         views = self.core.observe()
         collided = np.array([r.collided for r in results])
         truncated = (self.core.steps >= self.config.episode_steps) & ~terminated
+        if still is not None:  # an ended episode reports its end once
+            truncated &= ~still
+            self._ended |= terminated | truncated
         rewards = np.array([self.core.reward(i, bool(truncated[i])) for i in range(self.num_envs)], np.float32)
+        if still is not None:
+            rewards[still] = 0.0
         obs = self._batch(views)
         infos = self._infos(collided)
         done = np.flatnonzero(terminated | truncated)

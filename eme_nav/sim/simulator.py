@@ -202,11 +202,11 @@ class Simulator:
         self.agents[i] = agent
         return agent
 
-    def move(self, actions: np.ndarray) -> list[StepResult]:
-        """Apply one action per agent (batched per world)."""
+    def move(self, actions: np.ndarray, agents: np.ndarray | None = None) -> list[StepResult]:
+        """Apply one action per agent (batched per world); with ``agents``, only theirs (the others stand still)."""
         actions = np.asarray(actions).reshape(-1)
-        results: list[StepResult | None] = [None] * self.num_agents
-        for w, idx in self._groups().items():
+        results: list[StepResult | None] = [StepResult(False, 0.0, False)] * self.num_agents
+        for w, idx in self._groups(agents).items():
             world = self.worlds[w]
             noise = world.refresh_tv(self._tv_rng)  # None exactly when the world has no screen
             screen = world.tv_texture
@@ -219,7 +219,7 @@ class Simulator:
                 a.steps += 1
                 a.collisions += int(r.collided)
                 a.path.append(a.state.position.copy())
-        return [r for r in results if r is not None]  # every agent is in one group: none is left None
+        return [r for r in results if r is not None]  # every agent has a result: none is left None
 
     def observe(self, rgb: bool = True, semantic: bool = True, agents: np.ndarray | None = None) -> Views:
         """Render the views of ``agents`` (all by default) and update their coverage with them.
