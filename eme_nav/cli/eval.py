@@ -22,7 +22,7 @@ def run(args) -> int:
     settings = build_config(EvalSettings(), args, args.config_flags)
     if settings.episodes_file:
         read_episodes(settings.episodes_file)  # a bad file fails before the checkpoint loads
-    agent, env_config = make_agent(args.checkpoint, args.agent, hardware(args))
+    agent, env_config = make_agent(args.checkpoint, args.agent, hardware(args), settings.task)
     evaluate_all = partial(evaluate, agent, settings, env_config, out=args.out, progress=not args.quiet)
     if args.rerun is None:
         result = evaluate_all()
@@ -45,10 +45,12 @@ def run(args) -> int:
             f"  not run: episode {start.episode_id} of {start.scene} starts off our navigable map at "
             f"{start.position} (mesh frame)"
         )
+    for episode in result.unusable_episodes or []:
+        print(f"  not run: episode {episode.episode_id} of {episode.scene}: {episode.reason}")
     for scene, r in result.per_scene.items():
-        print(f"  {scene_id(Path(scene)):<16} {_coverage(r)}")
+        print(f"  {scene_id(Path(scene)):<16} {_coverage(r)}{_navigation(r)}")
     overall = result.overall
-    print(f"  {'overall':<16} {_coverage(overall)}")
+    print(f"  {'overall':<16} {_coverage(overall)}{_navigation(overall)}")
     mix = overall.action_fractions or {}
     print("  actions          " + "  ".join(f"{name} {share:.0%}" for name, share in mix.items()))
     if overall.screen_in_view is not None:
@@ -65,6 +67,15 @@ def run(args) -> int:
     return 0
 
 
+def _navigation(r) -> str:
+    """A goal task's success and SPL with their 95 % intervals (nothing on exploration)."""
+    n = r.navigation
+    if n is None:
+        return ""
+    return "".join(f"   {name} {e.mean:.2f} [{e.low:.2f}, {e.high:.2f}]" for name, e in (("success", n.success),
+                   ("SPL", n.spl), ("soft SPL", n.soft_spl)))  # fmt: skip
+
+
 def _coverage(r) -> str:
     c, m = r.coverage, r.explored_m2
     return f"coverage {c.mean:.3f} ± {c.std:.3f}   explored {m.mean:.1f} ± {m.std:.1f} m²"
@@ -73,10 +84,17 @@ def _coverage(r) -> str:
 def add_parser(commands) -> None:
     from eme_nav.training.config import EvalSettings
 
-    ev = commands.add_parser("eval", help="coverage of a checkpoint or a reference agent on (unseen) scenes")
+    ev = commands.add_parser(
+        "eval",
+        help="coverage (and on a goal task success and SPL) of a checkpoint or a reference agent on unseen scenes",
+    )
     who = ev.add_mutually_exclusive_group(required=True)
     who.add_argument("--checkpoint", metavar="RUN", help="a trained run: its folder RUN or its checkpoint RUN/ckpt.pt")
-    who.add_argument("--agent", choices=["random", "frontier"], help="a reference agent instead of a checkpoint")
+    who.add_argument(
+        "--agent",
+        choices=["random", "frontier", "shortest-path"],
+        help="a reference agent instead of a checkpoint (shortest-path: the goal tasks' oracle)",
+    )
     flags = add_arguments(ev, EvalSettings)  # scenes, episodes, their length, seed, Noisy-TV
     ev.add_argument("--json", action="store_true", help="print the result as JSON instead of a table")
     ev.add_argument("--quiet", action="store_true", help="no progress bar")

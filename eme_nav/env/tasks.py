@@ -146,8 +146,31 @@ def draw_episode(world: World, task: TaskConfig, rng: np.random.Generator, optio
             f"{world.scene.path} has no goal object of category {category!r}; its categories: "
             f"{', '.join(categories) or 'none'}"
         )
+    if options.get("view_points") is not None:  # an episode file's own goals (habitat's view points)
+        if position is None:
+            raise ConfigError("reset option view_points needs the position it was made for")
+        field = _field_of_views(world, np.asarray(options["view_points"], np.float64), position, category)
+        return EpisodeDraw(position, options.get("yaw"), _state(world, field, position, category=category))
     start, field = _object_episode(world, category, task.episodes, rng, position)
     return EpisodeDraw(start, options.get("yaw"), _state(world, field, start, category=category))
+
+
+def _field_of_views(world: World, views: np.ndarray, start: np.ndarray, category: str) -> GoalField:
+    """The field to the navigable cells under given view points on the start's storey."""
+    storey, _ = world.navmap.locate(start)
+    s = world.navmap.storeys[storey]
+    cells = world.navmap.world_to_cell(views.reshape(-1, 3))
+    inside = world.navmap.in_grid(cells)
+    cells = cells[inside]
+    on_floor = s.navigable[cells[:, 0], cells[:, 1]] & (
+        np.abs(views.reshape(-1, 3)[inside, 2] - s.height[cells[:, 0], cells[:, 1]]) <= world.navmap.config.max_climb
+    )
+    if not on_floor.any():
+        raise NavigationError(
+            f"none of the {len(views)} view points of the {category!r} goals lies on the navigable floor of the "
+            f"start's storey in {world.scene.path}"
+        )
+    return world.geodesics.to_cells(storey, cells[on_floor])
 
 
 def category_goal_field(world: World, category: str, storey: int) -> GoalField:

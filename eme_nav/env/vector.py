@@ -70,6 +70,11 @@ class ExploreVectorEnv(VectorEnv):
         views = self.core.observe()
         return self._batch(views), self._infos(np.zeros(self.num_envs, bool))
 
+    @property
+    def ended(self) -> np.ndarray:
+        """Without auto-reset: which episodes have ended since the last reset (with it: none stays ended)."""
+        return self._ended.copy()
+
     def step(self, actions):
         if not self._rngs:
             raise RuntimeError("call reset() before step()")

@@ -30,6 +30,12 @@ def _rewards() -> tuple[str, ...]:
     return REWARDS
 
 
+def _tasks() -> tuple[str, ...]:
+    from eme_nav.env.tasks import TASKS
+
+    return TASKS
+
+
 def _bonus_names() -> tuple[str, ...]:
     from eme_nav.bonus.registry import BONUSES
 
@@ -332,6 +338,13 @@ class EvalSettings:
         metavar="FILE.json.gz",
         help="evaluate from a habitat-lab PointNav/ObjectNav episode file's starts (every episode on the scenes; "
         "--episodes is then unused)",
+    )
+    task: str = setting(
+        "explore",
+        flag="--task",
+        choices=_tasks,
+        help="explore, or a goal task: pointgoal or objectgoal (docs/tasks.md); an --episodes-file with goals "
+        "gives them",
     )
     episodes: int = setting(3, flag="--episodes", help="episodes per scene")
     episode_steps: int = setting(

@@ -17,21 +17,22 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from eme_nav.agents import AGENTS
+from eme_nav.agents import agents_for
 from eme_nav.bonus.base import Bonus
 from eme_nav.bonus.registry import make_bonus
 from eme_nav.env.core import EnvConfig
+from eme_nav.env.tasks import TaskConfig, check_reward, draw_episode
 from eme_nav.env.vector import ExploreVectorEnv
-from eme_nav.errors import ConfigError, SceneError
+from eme_nav.errors import ConfigError, NavigationError, SceneError
 from eme_nav.rl.encoder import decode_observations, pack_observations
 from eme_nav.rl.hardware import Hardware, place, torch_threads
 from eme_nav.scene.catalog import list_scenes
 from eme_nav.scene.datasets import scene_id
-from eme_nav.scene.episodes import EpisodeStart, read_episodes
+from eme_nav.scene.episodes import NavEpisode, read_episodes
 from eme_nav.sim.agent import ACTIONS
 from eme_nav.sim.simulator import Agent
 from eme_nav.training.config import EvalSettings, TrainConfig
-from eme_nav.training.results import Episode, EvalResult, UnnavigableStart
+from eme_nav.training.results import Episode, EvalResult, UnnavigableStart, UnusableEpisode
 from eme_nav.training.run_folder import load_checkpoint, write_json_atomic
 from eme_nav.training.train import bonus_spec, build_policy, encoder_config
 from eme_nav.viz.plots import plot_curves, save_figure
@@ -142,16 +143,19 @@ class EpisodeObserver(Protocol):
         """After the scene's last step."""
 
 
-def make_agent(checkpoint: str | Path | None, agent: str | None, hardware: Hardware = Hardware()):
+def make_agent(
+    checkpoint: str | Path | None, agent: str | None, hardware: Hardware = Hardware(), task: str = "explore"
+):
     """The agent to evaluate and the env config it needs (a checkpoint fixes the resolution)."""
+    agents = agents_for(task)
     if (checkpoint is None) == (agent is None):
-        raise ConfigError("give exactly one of --checkpoint CKPT or --agent random|frontier")
+        raise ConfigError(f"give exactly one of --checkpoint CKPT or --agent {'|'.join(agents)}")
     if checkpoint is not None:
         policy = PolicyAgent(checkpoint, hardware)
         return policy, policy.config.env_config()
-    if agent not in AGENTS:
-        raise ConfigError(f"unknown agent {agent!r}: choose one of {', '.join(AGENTS)}")
-    return AGENTS[agent](), TrainConfig().env_config()
+    if agent not in agents:
+        raise ConfigError(f"--agent {agent!r} does not run on the {task} task: choose one of {', '.join(agents)}")
+    return agents[agent](), TrainConfig().env_config()
 
 
 def evaluate(
@@ -189,11 +193,13 @@ def _scene_env(
     scene: Path,
     episodes: int,
     env_config: EnvConfig,
-    starts: list[EpisodeStart] | None,
+    starts: list[NavEpisode] | None,
     unnavigable: list[UnnavigableStart],
+    unusable: list[UnusableEpisode],
 ) -> tuple[ExploreVectorEnv | None, dict | None]:
-    """The scene's env and its reset options: ``episodes`` sampled starts, or the navigable ones
-    of ``starts`` (the others go to ``unnavigable``)."""
+    """The scene's env and its reset options: ``episodes`` sampled starts (and goals), or the navigable ones
+    of ``starts`` (the others go to ``unnavigable``), and on a goal task those whose goal runs here (the others
+    go to ``unusable``)."""
     if starts is None:
         return ExploreVectorEnv(episodes, scene, env_config, autoreset=False), None
     env = ExploreVectorEnv(len(starts), scene, env_config, autoreset=False)
@@ -211,27 +217,64 @@ def _scene_env(
         for s in starts
         if s not in good
     ]
+    options = [_episode_options(s, env_config.task) for s in good]
+    if env_config.task.goal:  # its goal is checked before any episode runs
+        fine = []
+        for s, o in zip(good, options):
+            try:
+                draw_episode(world, env_config.task, np.random.default_rng(0), o)
+                fine.append((s, o))
+            except NavigationError as exc:
+                unusable.append(UnusableEpisode(episode_id=s.episode_id, scene=s.scene, reason=str(exc)))
+        good, options = [s for s, _ in fine], [o for _, o in fine]
     if not good:
         return None, None
     if len(good) < len(starts):  # one env per start that runs, on the world already loaded
         probe, env = env, ExploreVectorEnv(len(good), scene, env_config, autoreset=False)
         env.core.share_worlds(probe.core)
-    return env, {"starts": [{"position": s.position, "yaw": s.yaw_deg, "episode_id": s.episode_id} for s in good]}
+    return env, {"starts": options}
 
 
-def _eval_env_config(env_config: EnvConfig, episode_steps: int, noisy_tv: bool) -> EnvConfig:
-    """``env_config`` with the episode length asked for, and the screen on exactly when asked, whatever the
-    checkpoint was trained with."""
-    env_config = replace(env_config, episode_steps=episode_steps)
-    return replace(env_config, sim=replace(env_config.sim, noisy_tv=noisy_tv))
+def _episode_options(e: NavEpisode, task: TaskConfig) -> dict:
+    """The reset options of an episode of the file: its start and, on a goal task, its goal."""
+    options: dict = {"position": e.position, "yaw": e.yaw_deg, "episode_id": e.episode_id}
+    if task.name == "pointgoal":
+        if e.goal is None:
+            raise ConfigError(f"episode {e.episode_id} of {e.scene} has no PointNav goal: give a PointNav episode file")
+        options["goal"] = e.goal
+    elif task.name == "objectgoal":
+        if e.object_category is None:
+            raise ConfigError(
+                f"episode {e.episode_id} of {e.scene} has no object_category: give an ObjectNav episode file"
+            )
+        options["object_category"] = e.object_category
+        views = [v for o in e.objects for v in o.view_points]
+        options["view_points"] = views if views else None  # none in the file: the scene's own view points
+    return options
+
+
+def _eval_env_config(env_config: EnvConfig, settings: EvalSettings) -> EnvConfig:
+    """``env_config`` with the episode length and task asked for, and the screen on exactly when asked, whatever
+    the checkpoint was trained with (on ObjectGoal with the semantic view, the frontier agent's detector)."""
+    env_config = replace(env_config, episode_steps=settings.episode_steps)
+    env_config = replace(env_config, sim=replace(env_config.sim, noisy_tv=settings.noisy_tv))
+    if env_config.task.name != settings.task:
+        task = TaskConfig(settings.task)
+        try:
+            check_reward(task, env_config.reward)
+            reward = env_config.reward
+        except ConfigError:  # the run's reward is not the task's: evaluation measures, it does not reward
+            reward = "none"
+        env_config = replace(env_config, task=task, reward=reward)
+    return replace(env_config, semantic=env_config.semantic or settings.task == "objectgoal")
 
 
 def _starts_by_scene(
-    starts: list[EpisodeStart], paths: list[Path], scenes
-) -> tuple[dict[str, list[EpisodeStart]], list[str], dict[str, int]]:
+    starts: list[NavEpisode], paths: list[Path], scenes
+) -> tuple[dict[str, list[NavEpisode]], list[str], dict[str, int]]:
     """Habitat's episode starts grouped by scene id, the scenes of ``paths`` without any, and how many starts lie
     on scenes outside ``paths`` (announced, not run); an error when none lies on one of ``paths``."""
-    by_scene: dict[str, list[EpisodeStart]] = {}
+    by_scene: dict[str, list[NavEpisode]] = {}
     for s in starts:
         by_scene.setdefault(s.scene, []).append(s)
     ours = {scene_id(p) for p in paths}
@@ -260,6 +303,7 @@ class _SceneRun:
     frames: list[tuple[int, np.ndarray]]  # (step, every agent's RGB view) for the contact sheets
     taken: np.ndarray  # (agents, actions): how often each agent took each action
     screen_steps: np.ndarray  # per agent: steps with the Noisy-TV screen in sight
+    goals: list  # per agent: its goal state on a goal task (None on exploration)
 
 
 def _run_episodes(
@@ -295,12 +339,16 @@ def _run_episodes(
         if observer is not None:
             observer.step(env, actions, obs, info)
         curves.append(info["coverage"])
-        if frame_every is not None and (t % frame_every == 0 or t == episode_steps):
+        last = t == episode_steps or env.ended.all()  # on a goal task every agent may have stopped early
+        if frame_every is not None and (t % frame_every == 0 or last):
             frames.append((t, obs["rgb"]))
         bar.update()
+        if last:
+            bar.update(episode_steps - t)
+            break
     if observer is not None:
         observer.end(env)
-    return _SceneRun(agents, info, np.stack(curves, 1), frames, taken, screen_steps)
+    return _SceneRun(agents, info, np.stack(curves, 1), frames, taken, screen_steps, list(env.core.goals))
 
 
 def _scene_episodes(scene: Path, run: _SceneRun, noisy_tv: bool, options: dict | None) -> list[Episode]:
@@ -319,9 +367,25 @@ def _scene_episodes(scene: Path, run: _SceneRun, noisy_tv: bool, options: dict |
             curve=[round(float(c), 4) for c in run.curves[i]],
             screen_in_view=round(run.screen_steps[i] / max(1, a.steps), 4) if noisy_tv else None,
             episode_id=options["starts"][i]["episode_id"] if options else None,
+            **_navigation(run, i),
         )
         for i, a in enumerate(run.agents)
     ]
+
+
+def _navigation(run: _SceneRun, i: int) -> dict:
+    """Episode ``i``'s navigation measurements at its end (nothing on exploration)."""
+    goal = run.goals[i]
+    if goal is None:
+        return {}
+    info = run.info
+    where = goal.category if goal.category is not None else ", ".join(f"{c:.2f}" for c in goal.goal)
+    return {
+        "success": float(info["success"][i]),
+        **{k: round(float(info[k][i]), 4) for k in ("spl", "soft_spl", "distance_to_goal", "path_length")},
+        "shortest_path": round(goal.start_distance, 4),
+        "goal": where,
+    }
 
 
 def _write_scene_figures(out: Path, scene: Path, env: ExploreVectorEnv, run: _SceneRun) -> None:
@@ -336,6 +400,14 @@ def _write_scene_figures(out: Path, scene: Path, env: ExploreVectorEnv, run: _Sc
     )
     for i, a in enumerate(run.agents):
         nav = env.core.sim.worlds[a.world].navmap
+        goal = run.goals[i]
+        marks: dict = {}
+        if goal is not None:
+            outcome = _outcome(run.info, i)
+            shortest = nav.cell_to_world(goal.field.path(nav, a.start))
+            target = goal.goal[None] if goal.goal is not None else nav.cell_to_world(goal.field.goal_cells)
+            label = "goal" if goal.goal is not None else f"where a {goal.category} is seen (view points)"
+            marks = dict(goal=target, goal_label=label, shortest=shortest, outcome=outcome)
         save_figure(
             map_figure(
                 nav,
@@ -344,11 +416,22 @@ def _write_scene_figures(out: Path, scene: Path, env: ExploreVectorEnv, run: _Sc
                 a.coverage.explored(0),
                 np.array(a.path),
                 nav.explorable_mask(a.start),
+                **marks,
             ),
             out / "maps" / f"{name}_ep{i}.png",
         )
-        sheet = contact_sheet([f[i] for _, f in run.frames], [f"step {t}" for t, _ in run.frames])
+        titles = [f"step {t}" for t, _ in run.frames]
+        if goal is not None:
+            titles[-1] = f"step {run.frames[-1][0]}: {_outcome(run.info, i)}"
+        sheet = contact_sheet([f[i] for _, f in run.frames], titles)
         write_png(out / "sheets" / f"{name}_ep{i}.png", sheet)
+
+
+def _outcome(info: dict, i: int) -> str:
+    """A goal episode's end in words: success and SPL, or how far from the goal it ended."""
+    if info["success"][i]:
+        return f"success, SPL {info['spl'][i]:.2f}"
+    return f"failure, {info['distance_to_goal'][i]:.1f} m from the goal"
 
 
 def _evaluate(
@@ -359,9 +442,9 @@ def _evaluate(
     progress: bool,
     observer: EpisodeObserver | None,
     sheet_every: int,
-    starts: list[EpisodeStart] | None,
+    starts: list[NavEpisode] | None,
 ) -> EvalResult:
-    env_config = _eval_env_config(env_config, settings.episode_steps, settings.noisy_tv)
+    env_config = _eval_env_config(env_config, settings)
     episode_steps, episodes, noisy_tv, seed, scenes = (
         settings.episode_steps,
         settings.episodes,
@@ -370,16 +453,17 @@ def _evaluate(
         settings.scenes,
     )
     paths = list_scenes(scenes, settings.data_root)
-    by_scene: dict[str, list[EpisodeStart]] = {}  # empty without starts: every scene samples its own
+    by_scene: dict[str, list[NavEpisode]] = {}  # empty without starts: every scene samples its own
     if starts is not None:
         by_scene, without, elsewhere = _starts_by_scene(starts, paths, scenes)
         paths = [p for p in paths if scene_id(p) in by_scene]
     unnavigable: list[UnnavigableStart] = []
+    unusable: list[UnusableEpisode] = []
     out = Path(out) if out is not None else None
     episodes_out: list[Episode] = []
     bar = tqdm(total=len(paths) * episode_steps, unit="step", desc="eval", disable=not progress)
     for k, scene in enumerate(paths):
-        env, options = _scene_env(scene, episodes, env_config, by_scene.get(scene_id(scene)), unnavigable)
+        env, options = _scene_env(scene, episodes, env_config, by_scene.get(scene_id(scene)), unnavigable, unusable)
         if env is None:
             bar.update(episode_steps)
             continue
@@ -389,6 +473,11 @@ def _evaluate(
         if out is not None:
             _write_scene_figures(out, scene, env, run)
     bar.close()
+    if not episodes_out and unusable:  # every goal of the file is one this scene cannot run
+        raise SceneError(
+            f"none of the {len(starts or [])} episodes of {settings.episodes_file} has a goal that runs on these "
+            f"scenes: episode {unusable[0].episode_id} of {unusable[0].scene}: {unusable[0].reason}"
+        )
     if not episodes_out:  # every start was off our navigable map
         raise SceneError(
             f"none of the {len(starts or [])} episode starts on {len(paths)} scene(s) is on the navigable map "
@@ -403,7 +492,10 @@ def _evaluate(
             unnavigable_starts=unnavigable,
             scenes_without_episodes=without,
             starts_on_other_scenes=elsewhere,
+            unusable_episodes=unusable if env_config.task.goal else None,
         )
+    if env_config.task.goal:
+        asked.update(task=env_config.task.name)
     result = EvalResult.of(episodes_out, **asked)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)

@@ -27,6 +27,7 @@ _EXPLORED = (120, 200, 120)
 _PATH = (200, 80, 30)
 _START = (40, 160, 40)
 _END = (40, 40, 220)
+_GOAL = (20, 180, 240)  # gold: the goal, or the view points of the goal category
 
 
 def topdown_image(
@@ -59,12 +60,18 @@ def map_figure(
     explored: np.ndarray | None = None,
     path: np.ndarray | None = None,
     explorable: np.ndarray | None = None,
+    goal: np.ndarray | None = None,
+    goal_label: str = "goal",
+    shortest: np.ndarray | None = None,
+    outcome: str | None = None,
 ) -> Figure:
     """The map as a figure that needs no caption: titled with ``name`` (scene, episode) and what
     the map measures (coverage ratio and m² with ``explored``, navigable m² without), in world
     metres with a scale bar, with a legend of exactly what is drawn. Without ``explorable`` the
-    storey's largest connected floor, where episodes start, is the white part. Save it with
-    ``eme_nav.viz.plots.save_figure``."""
+    storey's largest connected floor, where episodes start, is the white part. On a goal task:
+    ``goal`` (x, y) points (one: a PointGoal's position; several: the view points of a category's
+    objects, labelled ``goal_label``), the ``shortest`` path from the start (x, y points) and the
+    episode's ``outcome`` in the title. Save it with ``eme_nav.viz.plots.save_figure``."""
     s = navmap.storeys[storey]
     cell = navmap.config.cell_size
     (h, w), (x0, y0) = navmap.shape, navmap.origin
@@ -100,6 +107,17 @@ def map_figure(
     handles.append(Patch(fc=_rgb(_WALL), label="not navigable (walls, furniture)"))
     if explored is not None:
         handles.append(Patch(fc=_rgb(_EXPLORED), label="explored (seen) floor"))
+    if goal is not None and len(goal):
+        g = np.asarray(goal, float)[:, :2]
+        if len(g) == 1:
+            handles += ax.plot(*g[0], "*", ms=15, mfc=_rgb(_GOAL), mec="black", mew=0.8, label=goal_label)
+        else:
+            handles.append(ax.scatter(g[:, 0], g[:, 1], s=2, marker="s", color=_rgb(_GOAL), alpha=0.5, lw=0,
+                                      label=goal_label))  # fmt: skip
+    if shortest is not None and len(shortest) > 1:
+        xy = np.asarray(shortest, float)[:, :2]
+        metres = float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum())
+        handles += ax.plot(xy[:, 0], xy[:, 1], "--", color="0.25", lw=1.1, label=f"shortest path, {metres:.1f} m")
     if path is not None and len(path):
         xy = np.asarray(path, float)[:, :2]
         metres = float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum())
@@ -140,6 +158,8 @@ def map_figure(
             f"coverage {seen / max(floor.sum(), 1):.2f}: explored {seen * cell**2:.1f} of "
             f"{floor.sum() * cell**2:.1f} m² explorable"
         )
+    if outcome is not None:
+        measure = f"{outcome}; {measure}"
     fig.suptitle(f"{name}{where}\n{measure}", fontsize=11, y=1 - 0.08 / fig_h, va="top")
     return fig
 
