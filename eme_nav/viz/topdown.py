@@ -112,8 +112,8 @@ def map_figure(
         if len(g) == 1:
             handles += ax.plot(*g[0], "*", ms=15, mfc=_rgb(_GOAL), mec="black", mew=0.8, label=goal_label)
         else:
-            handles.append(ax.scatter(g[:, 0], g[:, 1], s=2, marker="s", color=_rgb(_GOAL), alpha=0.5, lw=0,
-                                      label=goal_label))  # fmt: skip
+            ax.scatter(g[:, 0], g[:, 1], s=2, marker="s", color=_rgb(_GOAL), alpha=0.5, lw=0)
+            handles.append(Patch(fc=_rgb(_GOAL), alpha=0.5, label=goal_label))
     if shortest is not None and len(shortest) > 1:
         xy = np.asarray(shortest, float)[:, :2]
         metres = float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum())
