@@ -16,6 +16,7 @@ from eme_nav.cli import (
     bench_train,
     demo,
     eme_factor,
+    episodes,
     eval,
     generate,
     jobs,
@@ -31,7 +32,7 @@ from eme_nav.cli import (
 from eme_nav.cli.common import Parser, check_outputs, check_scenes, user_message
 from eme_nav.errors import EmeNavError
 
-COMMANDS = (topdown, render, demo, train, eme_factor, eval, record, view, report, jobs, generate)
+COMMANDS = (topdown, render, demo, train, eme_factor, eval, episodes, record, view, report, jobs, generate)
 BENCHMARKS = (bench_render, bench_train, bench_distributed, bench_learner, bench_explore)
 
 

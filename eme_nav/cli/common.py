@@ -161,7 +161,11 @@ def base_config(args: argparse.Namespace, cls: Any, default: Any = None) -> Any:
     return cls.from_json(read_file(args.config), str(args.config))
 
 
-OUT_IS_A_FILE = {"topdown", "record"}  # the commands whose --out names a file; every other --out is a folder
+OUT_IS_A_FILE = {
+    "topdown",
+    "record",
+    "episodes",
+}  # the commands whose --out names a file; every other --out is a folder
 
 
 def check_scenes(args) -> None:
