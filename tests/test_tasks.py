@@ -161,3 +161,52 @@ def test_without_auto_reset_an_ended_episode_stands_still(two_rooms):
         _, reward, terminated, truncated, info = envs.step(np.array([0, 0]))
         assert reward[0] == 0.0 and not terminated[0] and not truncated[0]
     assert info["steps"].tolist() == [1, 5] and info["path_length"][0] == 0.0 and info["path_length"][1] > 0
+
+
+# ----------------------------------------------------------------------------- evaluation and episode sets
+
+
+def test_eval_on_a_goal_task_reports_navigation_and_draws_the_goal(tmp_path):
+    from eme_nav.agents import ShortestPathAgent
+    from eme_nav.training.config import EvalSettings, TrainConfig
+    from eme_nav.training.evaluate import evaluate
+    from eme_nav.training.results import EvalResult
+
+    settings = EvalSettings(scenes=str(HOUSE), task="pointgoal", episodes=2, episode_steps=150)
+    result = evaluate(ShortestPathAgent(), settings, TrainConfig().env_config(), out=tmp_path, progress=False)
+    nav = result.overall.navigation
+    assert result.task == "pointgoal" and nav is not None and nav.success.mean == 1.0 and nav.spl.mean > 0.9
+    assert nav.spl.low <= nav.spl.mean <= nav.spl.high <= 1.0
+    assert all(e.steps < 150 and e.shortest_path >= 1.0 for e in result.episodes)  # it stopped, early
+    assert EvalResult.read(tmp_path / "eval.json") == result
+    assert (tmp_path / "maps" / "train_000_ep0.png").is_file() and (tmp_path / "sheets" / "train_000_ep1.png").is_file()
+
+
+def test_an_episode_set_is_written_read_and_its_bad_goals_listed(tmp_path, capsys):
+    import gzip
+    import json
+
+    from eme_nav.cli import main
+
+    out = tmp_path / "val.json.gz"
+    args = ["episodes", "--task", "pointgoal", "--scenes", str(HOUSE), "--per-scene", "3", "--max-geodesic", "8",
+            "--out", str(out)]  # fmt: skip
+    assert main(args) == 0 and "3 pointgoal episodes" in capsys.readouterr().out
+    assert main(args) == 2 and "exists" in capsys.readouterr().err  # never overwritten silently
+    with gzip.open(out, "rt") as f:
+        doc = json.load(f)
+    assert doc["episodes"][0]["scene_id"] == "train/train_000/train_000.glb"
+    doc["episodes"][1]["goals"][0]["position"] = [100.0, 0.0, -100.0]  # far outside the house
+    with gzip.open(out, "wt") as f:
+        json.dump(doc, f)
+    code = main(["eval", "--agent", "shortest-path", "--task", "pointgoal", "--scenes", str(HOUSE),
+                 "--episodes-file", str(out), "--episode-steps", "150", "--json", "--quiet"])  # fmt: skip
+    result = json.loads(capsys.readouterr().out)
+    assert code == 0 and result["overall"]["episodes"] == 2 and result["overall"]["navigation"]["success"]["mean"] == 1
+    (bad,) = result["unusable_episodes"]
+    assert bad["episode_id"] == doc["episodes"][1]["episode_id"] and "off the navigable map" in bad["reason"]
+    code = main(["eval", "--agent", "shortest-path", "--task", "objectgoal", "--scenes", str(HOUSE),
+                 "--episodes-file", str(out), "--quiet"])  # fmt: skip
+    assert code == 2 and "no object_category: give an ObjectNav episode file" in capsys.readouterr().err
+    code = main(["eval", "--agent", "shortest-path", "--scenes", str(HOUSE), "--quiet"])
+    assert code == 2 and "does not run on the explore task" in capsys.readouterr().err
