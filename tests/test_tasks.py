@@ -210,3 +210,30 @@ def test_an_episode_set_is_written_read_and_its_bad_goals_listed(tmp_path, capsy
     assert code == 2 and "no object_category: give an ObjectNav episode file" in capsys.readouterr().err
     code = main(["eval", "--agent", "shortest-path", "--scenes", str(HOUSE), "--quiet"])
     assert code == 2 and "does not run on the explore task" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------- training on a goal task
+
+
+def test_training_on_pointgoal_sees_the_goal_stops_and_evaluates(tmp_path):
+    """The GRU policy with EME on PointGoal (dense reward): the goal features reach the policy and its storage,
+    STOP is an action, and the checkpoint evaluates on the task with its metrics."""
+    from test_train import ONE_THREAD, tiny
+
+    from eme_nav.training.config import EvalSettings
+    from eme_nav.training.evaluate import PolicyAgent, evaluate
+    from eme_nav.training.run_folder import read_metrics
+    from eme_nav.training.train import train
+
+    config = tiny("eme", 2, recurrent=True, env={"task": "pointgoal", "reward": "dense"},
+                  bonus={"options": {"updates": 2, "replay": 64}})  # fmt: skip
+    ckpt = train(config, tmp_path / "run", progress=False, hardware=ONE_THREAD)
+    rows = read_metrics(tmp_path / "run")
+    assert len(rows) == 2 and float(rows[0]["extrinsic_reward_mean"]) != 0.0  # habitat's slack at least
+    agent = PolicyAgent(ckpt, ONE_THREAD)
+    assert agent.num_actions == 4 and agent.policy.goal_size == 3
+    settings = EvalSettings(scenes=str(HOUSE), task="pointgoal", episodes=2, episode_steps=30)
+    result = evaluate(agent, settings, agent.config.env_config(), progress=False)
+    assert result.overall.navigation is not None and 0.0 <= result.overall.navigation.spl.mean <= 1.0
+    with pytest.raises(ConfigError, match="'coverage' is not a reward of the pointgoal task"):
+        tiny("none", 1, env={"task": "pointgoal", "reward": "coverage"})

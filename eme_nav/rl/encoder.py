@@ -116,6 +116,25 @@ def decode_observations(packed: torch.Tensor, config: EncoderConfig) -> torch.Te
     return x.permute(0, 3, 1, 2)
 
 
+def goal_input(obs: dict[str, np.ndarray]) -> torch.Tensor | None:
+    """A goal task's goal as the policy's features, ``(N, G)`` float on the CPU: a PointGoal's distance and the
+    cosine and sine of its bearing (habitat-baselines' polar features), an ObjectGoal's one-hot category; None
+    on exploration."""
+    if "pointgoal_with_gps_compass" in obs:
+        rho, phi = np.asarray(obs["pointgoal_with_gps_compass"], np.float32).T
+        return torch.from_numpy(np.stack([rho, np.cos(phi), np.sin(phi)], -1))
+    if "objectgoal_onehot" in obs:
+        return torch.from_numpy(np.asarray(obs["objectgoal_onehot"], np.float32))
+    return None
+
+
+def goal_size(task: str) -> int:
+    """The width of :func:`goal_input` on ``task``."""
+    from eme_nav.sim.object_goals import OBJECTNAV_CATEGORIES
+
+    return {"pointgoal": 3, "objectgoal": len(OBJECTNAV_CATEGORIES)}.get(task, 0)
+
+
 def obs_to_tensor(obs: dict[str, np.ndarray], config: EncoderConfig) -> torch.Tensor:
     """Batched observation dict -> the float network input on the CPU (pack, then decode)."""
     return decode_observations(pack_observations(obs, config), config)

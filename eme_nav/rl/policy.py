@@ -1,4 +1,8 @@
-"""Actor-critic over the CNN encoder, with an optional GRU (Habitat's PointNav baseline shape)."""
+"""Actor-critic over the CNN encoder, with an optional GRU (Habitat's PointNav baseline shape).
+
+On a goal task the goal enters beside the image features, as in habitat-baselines' PointNav and
+ObjectNav nets: a linear embedding (``GOAL_EMBEDDING`` wide) of the goal's features, concatenated
+with the CNN's before the GRU (or the heads)."""
 
 from __future__ import annotations
 
@@ -7,6 +11,8 @@ from torch import nn
 from torch.distributions import Categorical
 
 from eme_nav.rl.encoder import EncoderConfig, SimpleCNN
+
+GOAL_EMBEDDING = 32  # habitat-baselines' goal embedding width
 
 
 def layer_init(layer: nn.Linear, gain: float) -> nn.Linear:
@@ -22,14 +28,26 @@ class ActorCritic(nn.Module):
     ``episode_start`` is true, so a rollout can be replayed in the update from its first step.
     """
 
-    def __init__(self, encoder: EncoderConfig, height: int, width: int, num_actions: int, recurrent: bool = False):
+    def __init__(
+        self,
+        encoder: EncoderConfig,
+        height: int,
+        width: int,
+        num_actions: int,
+        recurrent: bool = False,
+        goal_size: int = 0,
+    ):
         super().__init__()
         self.encoder_config = encoder
         self.encoder = SimpleCNN(encoder.channels, height, width, encoder.hidden)
         self.recurrent = recurrent
-        self.gru = nn.GRU(encoder.hidden, encoder.hidden) if recurrent else None
-        self.actor = layer_init(nn.Linear(encoder.hidden, num_actions), 0.01)
-        self.critic = layer_init(nn.Linear(encoder.hidden, 1), 1.0)
+        self.goal_size = goal_size
+        self.goal_embedding = nn.Linear(goal_size, GOAL_EMBEDDING) if goal_size else None
+        inputs = encoder.hidden + (GOAL_EMBEDDING if goal_size else 0)
+        self.gru = nn.GRU(inputs, encoder.hidden) if recurrent else None
+        heads = encoder.hidden if recurrent else inputs
+        self.actor = layer_init(nn.Linear(heads, num_actions), 0.01)
+        self.critic = layer_init(nn.Linear(heads, 1), 1.0)
 
     @property
     def hidden_size(self) -> int:
@@ -43,10 +61,15 @@ class ActorCritic(nn.Module):
         return torch.zeros(batch, self.hidden_size, device=self.device)
 
     def features(
-        self, x: torch.Tensor, hidden: torch.Tensor, episode_start: torch.Tensor
+        self, x: torch.Tensor, hidden: torch.Tensor, episode_start: torch.Tensor, goal: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Features of ``x`` shaped ``(T*N, C, H, W)`` as ``T`` steps of ``N`` envs; ``hidden`` (N, h)."""
+        """Features of ``x`` shaped ``(T*N, C, H, W)`` as ``T`` steps of ``N`` envs; ``hidden`` (N, h); on a goal
+        task ``goal`` (T*N, goal_size)."""
         z = self.encoder(x)
+        if self.goal_embedding is not None:
+            if goal is None:
+                raise ValueError(f"this policy acts on a goal task: give its goal ({self.goal_size} features)")
+            z = torch.cat([z, self.goal_embedding(goal.to(z.dtype))], -1)
         if self.gru is None:
             return z, hidden
         n = hidden.shape[0]
@@ -62,27 +85,27 @@ class ActorCritic(nn.Module):
             y, h1 = self.gru(z[a:b], h.unsqueeze(0))
             h = h1[0]
             out.append(y)
-        return torch.cat(out).reshape(-1, z.shape[-1]), h
+        return torch.cat(out).reshape(-1, self.encoder_config.hidden), h
 
-    def forward(self, x, hidden, episode_start):
-        f, hidden = self.features(x, hidden, episode_start)
+    def forward(self, x, hidden, episode_start, goal=None):
+        f, hidden = self.features(x, hidden, episode_start, goal)
         return self.actor(f), self.critic(f).squeeze(-1), hidden
 
-    def act(self, x, hidden, episode_start, generator: torch.Generator | None = None):
+    def act(self, x, hidden, episode_start, generator: torch.Generator | None = None, goal=None):
         """Sample actions: ``(action, log_prob, value, logits, new hidden)``.
 
         Everything but the hidden state comes back on the CPU, where the actions are drawn
         from the CPU ``generator``: the same seed draws the same actions on every device.
         """
-        logits, value, hidden = self(x, hidden, episode_start)
+        logits, value, hidden = self(x, hidden, episode_start, goal)
         out = torch.cat([logits.float(), value.float().unsqueeze(-1)], -1).cpu()  # one transfer from a GPU
         logits, value = out[:, :-1], out[:, -1]
         action, logp = sample_actions(logits, generator)
         return action, logp, value, logits, hidden
 
-    def evaluate(self, x, hidden, episode_start, action):
+    def evaluate(self, x, hidden, episode_start, action, goal=None):
         """``(log_prob of action, entropy, value, logits)`` for the PPO update."""
-        logits, value, _ = self(x, hidden, episode_start)
+        logits, value, _ = self(x, hidden, episode_start, goal)
         dist = Categorical(logits=logits)
         return dist.log_prob(action), dist.entropy(), value, logits
 

@@ -52,6 +52,7 @@ class PPOBatch:
     returns: torch.Tensor
     episode_start: torch.Tensor
     hidden: torch.Tensor  # (T, N, h): the recurrent state each step acted from ((T, N, 0) without a GRU)
+    goal: torch.Tensor | None = None  # (T, N, G): a goal task's goal features (None on exploration)
 
 
 def ppo_update(
@@ -88,19 +89,21 @@ def ppo_update(
     params = [p for p in policy.parameters() if p.requires_grad]
     parts: dict[str, float] = {}
     flat_x = batch.x.reshape(-1, *batch.x.shape[2:])
+    flat_goal = batch.goal.reshape(t * n, -1) if batch.goal is not None and batch.goal.numel() else None
     length = config.sequence_length if t % config.sequence_length == 0 else t
     for epoch in range(config.epochs):
         for k, mb in enumerate(_minibatches(policy.recurrent, t, n, length, config.num_minibatches, generator)):
             mb = mb.to(device)  # flat step indices t * n + env, time-major for sequences
             sel = lambda a: a.reshape(-1)[mb.reshape(-1)]  # noqa: E731
+            goal = None if flat_goal is None else flat_goal[mb.reshape(-1)]
             if policy.recurrent:
                 hidden = batch.hidden.reshape(t * n, -1)[mb[0]]  # each sequence's first step
                 logp, entropy, value, _ = policy.evaluate(
-                    flat_x[mb.reshape(-1)], hidden, sel(batch.episode_start), sel(batch.actions)
+                    flat_x[mb.reshape(-1)], hidden, sel(batch.episode_start), sel(batch.actions), goal
                 )
             else:
                 logp, entropy, value, _ = policy.evaluate(
-                    flat_x[mb], no_hidden, sel(batch.episode_start), sel(batch.actions)
+                    flat_x[mb], no_hidden, sel(batch.episode_start), sel(batch.actions), goal
                 )
             old_logp, adv, ret, old_v = sel(batch.logprobs), sel(advantages), sel(batch.returns), sel(batch.values)
             logratio = logp - old_logp

@@ -91,6 +91,7 @@ class RolloutStorage:
         num_actions: int,
         hidden_size: int = 0,
         device: torch.device | str = "cpu",
+        goal_size: int = 0,
     ):
         t, n = num_steps, num_envs
         self.num_steps, self.num_envs = t, n
@@ -109,6 +110,7 @@ class RolloutStorage:
         self.next_poses = torch.zeros(t, n, 4)
         self.bootstrap = torch.zeros(t, n)  # V(terminal observation) where an episode was truncated
         self.hidden = torch.zeros(t, n, hidden_size, device=self.device)  # the recurrent state step t acted from
+        self.goal = torch.zeros(t, n, goal_size, device=self.device)  # a goal task's goal features at step t
         self.last_value = torch.zeros(n)
         self.steps = self.planned_steps = t
 

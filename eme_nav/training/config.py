@@ -62,8 +62,18 @@ class EnvSettings:
     resolution: int = setting(64, flag="--resolution", help="square image size of the views the networks see, pixels")
     semantic: bool = setting(False, flag="--semantic", help="feed the category image to the encoder too")
     episode_steps: int = setting(500, flag="--episode-steps", help="steps per episode (Habitat: 500)")
+    task: str = setting(
+        "explore",
+        flag="--task",
+        choices=_tasks,
+        help="explore, or a goal task: pointgoal (a position) or objectgoal (a category) with STOP (docs/tasks.md)",
+    )
     reward: str = setting(
-        "none", flag="--reward", choices=_rewards, help="extrinsic reward: none (reward-free) or coverage (new m²/step)"
+        "none",
+        flag="--reward",
+        choices=_rewards,
+        help="extrinsic reward: none (reward-free) or, exploring, coverage (new m²/step); on a goal task dense "
+        "(habitat's), sparse (success only) or eme-script (the EME authors' script's)",
     )
     noisy_tv: bool = setting(
         False, flag="--noisy-tv", help="train with the Noisy-TV screen in every scene (the curiosity trap)"
@@ -188,6 +198,10 @@ class TrainConfig:
             )
         if env.num_envs < 1:
             raise ConfigError(f"must be >= 1, got {env.num_envs}", "num_envs")
+        if env.task != "explore" or env.reward != "none":  # a reward the task has (its check reads the scenes' layer)
+            from eme_nav.env.tasks import TaskConfig, check_reward
+
+            check_reward(TaskConfig(env.task), env.reward)
         if run.overlap and self.distributed.ranks > 1:
             raise ConfigError(
                 "is for one process: under torchrun each rank's rollout must end with the others' for DD-PPO's "
@@ -228,6 +242,7 @@ class TrainConfig:
 
     def env_config(self) -> EnvConfig:
         from eme_nav.env.core import EnvConfig
+        from eme_nav.env.tasks import TaskConfig
         from eme_nav.render.camera import CameraConfig
         from eme_nav.sim.simulator import SimConfig
 
@@ -237,6 +252,7 @@ class TrainConfig:
             episode_steps=self.env.episode_steps,
             semantic=self.env.semantic,
             reward=self.env.reward,
+            task=TaskConfig(self.env.task),
         )
 
     def to_json(self) -> dict:

@@ -24,7 +24,7 @@ from eme_nav.env.core import EnvConfig
 from eme_nav.env.tasks import TaskConfig, check_reward, draw_episode
 from eme_nav.env.vector import ExploreVectorEnv
 from eme_nav.errors import ConfigError, NavigationError, SceneError
-from eme_nav.rl.encoder import decode_observations, pack_observations
+from eme_nav.rl.encoder import decode_observations, goal_input, pack_observations
 from eme_nav.rl.hardware import Hardware, place, torch_threads
 from eme_nav.scene.catalog import list_scenes
 from eme_nav.scene.datasets import scene_id
@@ -125,7 +125,11 @@ class PolicyAgent:
     @torch.no_grad()
     def act(self, obs: dict[str, np.ndarray], info: dict) -> np.ndarray:
         x = decode_observations(pack_observations(obs, self._encoder).to(self.device), self._encoder)
-        action, _, _, self.last_logits, self._hidden = self.policy.act(x, self._hidden, self._start, self._generator)
+        goal = goal_input(obs) if self.policy.goal_size else None  # its own task's goal: it was trained on it
+        goal = None if goal is None else goal.to(self.device)
+        action, _, _, self.last_logits, self._hidden = self.policy.act(
+            x, self._hidden, self._start, self._generator, goal
+        )
         self._start = torch.zeros_like(self._start)
         return action.numpy()
 

@@ -11,7 +11,7 @@ import numpy as np
 import torch
 
 from eme_nav.env.vector import ExploreVectorEnv
-from eme_nav.rl.encoder import EncoderConfig, decode_observations, pack_observations
+from eme_nav.rl.encoder import EncoderConfig, decode_observations, goal_input, pack_observations
 from eme_nav.rl.hardware import cpu_seconds, torch_threads
 from eme_nav.rl.policy import ActorCritic
 from eme_nav.rl.storage import RolloutStorage
@@ -30,6 +30,7 @@ class Rollout:
         self._pinned: torch.Tensor | None = None
         obs, _ = envs.reset(seed=seed)
         self.x = self.network_input(obs)
+        self.goal = self.goal_of(obs)
         self.pose = torch.as_tensor(obs["pose"])
         self.episode_start = torch.ones(envs.num_envs, dtype=torch.bool)
         self.hidden = hidden
@@ -51,6 +52,11 @@ class Rollout:
             if step:
                 self._pinned = packed
         return decode_observations(packed.to(self.device, non_blocking=True), self.encoder)
+
+    def goal_of(self, obs: dict[str, np.ndarray]) -> torch.Tensor | None:
+        """The goal's features on the device (None on exploration)."""
+        goal = goal_input(obs)
+        return None if goal is None else goal.to(self.device)
 
     def collect(
         self,
@@ -76,18 +82,21 @@ class Rollout:
             storage.hidden[t] = self.hidden
             with torch.no_grad():
                 action, logp, value, logits, self.hidden = policy.act(
-                    self.x, self.hidden, self.episode_start, generator
+                    self.x, self.hidden, self.episode_start, generator, self.goal
                 )
             acted = clock()
             next_obs, reward, terminated, truncated, info = self.envs.step(action.numpy())
             stepped = clock()
             self.time_env += stepped - acted
             storage.x[t], storage.poses[t], storage.episode_start[t] = self.x, self.pose, self.episode_start
+            if self.goal is not None:
+                storage.goal[t] = self.goal
             storage.actions[t], storage.logprobs[t], storage.values[t], storage.logits[t] = action, logp, value, logits
             storage.rewards[t] = torch.as_tensor(reward, dtype=torch.float32)
             storage.terminated[t] = torch.as_tensor(terminated)
             storage.truncated[t] = torch.as_tensor(truncated)
             self.x = self.network_input(next_obs)
+            self.goal = self.goal_of(next_obs)
             self.pose = torch.as_tensor(next_obs["pose"])
             storage.next_x[t], storage.next_poses[t] = self.x, self.pose
             done = np.flatnonzero(terminated | truncated)
@@ -98,10 +107,10 @@ class Rollout:
                 cut = done[truncated[done]]
                 if cut.size:
                     rows = torch.as_tensor(cut, device=self.device)
+                    ended = self.goal_of({k: v[truncated[done]] for k, v in finals.items()})
                     with torch.no_grad():
-                        _, v_end, _ = policy(
-                            storage.next_x[t, rows], self.hidden[rows], torch.zeros(len(cut), dtype=torch.bool)
-                        )
+                        _, v_end, _ = policy(storage.next_x[t, rows], self.hidden[rows],
+                                             torch.zeros(len(cut), dtype=torch.bool), ended)  # fmt: skip
                     storage.bootstrap[t, cut] = v_end.float().cpu()
                 final = info["final_info"]
                 finished += [(float(final["coverage"][i]), float(final["explored_m2"][i])) for i in done]
@@ -112,7 +121,7 @@ class Rollout:
                 break
         start = clock()
         with torch.no_grad():
-            _, last_value, _ = policy(self.x, self.hidden, self.episode_start)
+            _, last_value, _ = policy(self.x, self.hidden, self.episode_start, self.goal)
         last_value = last_value.float().cpu()
         self.time_policy += clock() - start
         return finished, info, last_value

@@ -35,7 +35,7 @@ from eme_nav.bonus.registry import BonusSpec, make_bonus
 from eme_nav.env.vector import ExploreVectorEnv
 from eme_nav.errors import ConfigError, DistributedError, EmeNavError, TrainingInterrupted
 from eme_nav.rl.distributed import Group, RolloutTracker, join, rank_device, split_for_rank, stopped_by_launcher
-from eme_nav.rl.encoder import EncoderConfig
+from eme_nav.rl.encoder import EncoderConfig, goal_size
 from eme_nav.rl.hardware import CoreMeter, Hardware, adam, cores_busy, cpu_seconds, place, torch_threads
 from eme_nav.rl.normalize import RewardNormalizer
 from eme_nav.rl.policy import ActorCritic
@@ -84,7 +84,8 @@ def build_policy(config: TrainConfig, num_actions: int) -> ActorCritic:
     with torch.random.fork_rng(devices=[]), torch_threads(1):  # orthogonal init's QR rounds by thread count
         torch.manual_seed(config.run.seed)
         res = config.env.resolution
-        return ActorCritic(encoder_config(config), res, res, num_actions, config.policy.recurrent)
+        return ActorCritic(encoder_config(config), res, res, num_actions, config.policy.recurrent,
+                           goal_size(config.env.task))  # fmt: skip
 
 
 def turn_vs_forward(bonus: torch.Tensor, actions: torch.Tensor) -> float:
@@ -303,8 +304,9 @@ def _rollouts(
     ppo, overlap = config.ppo, config.run.overlap
 
     def storage() -> RolloutStorage:
+        policy = learner.policy
         return RolloutStorage(ppo.num_steps, config.env.num_envs, _obs_shape(config), learner.num_actions,
-                              learner.policy.hidden_size, device=device)  # fmt: skip
+                              policy.hidden_size, device=device, goal_size=policy.goal_size)  # fmt: skip
 
     draws = torch.Generator().manual_seed(seed) if overlap else learner.generator
     return Rollouts(rollout, learner.policy, storage, draws, hardware.rollout_threads, overlap)
@@ -479,7 +481,7 @@ def _learn(
         synchronize(device)
         t_ppo = time.perf_counter()
         batch = PPOBatch(filled.x, transitions.actions, filled.on_device("logprobs"), filled.on_device("values"),
-                         advantages, returns, transitions.episode_start, filled.hidden)  # fmt: skip
+                         advantages, returns, transitions.episode_start, filled.hidden, filled.goal)  # fmt: skip
         clip = ppo.clip_at(update / config.num_updates)
         stats = ppo_update(learner.policy, learner.optimizer, batch, ppo, clip, learner.generator, group)
         synchronize(device)
