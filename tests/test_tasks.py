@@ -237,3 +237,18 @@ def test_training_on_pointgoal_sees_the_goal_stops_and_evaluates(tmp_path):
     assert result.overall.navigation is not None and 0.0 <= result.overall.navigation.spl.mean <= 1.0
     with pytest.raises(ConfigError, match="'coverage' is not a reward of the pointgoal task"):
         tiny("none", 1, env={"task": "pointgoal", "reward": "coverage"})
+
+
+def test_the_shipped_episode_sets_are_named_by_set_and_split_and_regenerate_byte_for_byte(tmp_path):
+    """scenes/episodes/{pointnav,objectnav}/{val,test}.json.gz come from `eme-nav episodes --per-scene 25
+    --seed 0` on the split; val is regenerated here (test the same way, on twice the houses)."""
+    from eme_nav.cli import main
+    from eme_nav.scene.episodes import episodes_path, read_episodes
+
+    for name, task in (("pointnav", "pointgoal"), ("objectnav", "objectgoal")):
+        shipped = episodes_path(f"{name}:val")
+        assert shipped == shipped_scenes_dir() / "episodes" / name / "val.json.gz"
+        assert {e.task for e in read_episodes(f"{name}:test")} == {task}
+        again = tmp_path / f"{name}.json.gz"
+        assert main(["episodes", "--task", task, "--scenes", "val", "--per-scene", "25", "--out", str(again)]) == 0
+        assert again.read_bytes() == shipped.read_bytes(), f"regenerate {shipped} with eme-nav episodes"

@@ -107,11 +107,26 @@ class NavEpisode(EpisodeStart):
         return "objectgoal" if self.object_category is not None else "pointgoal" if self.goal is not None else "explore"
 
 
+#: The episode sets shipped with the houses: ``{set}:{split}`` names ``episodes/{set}/{split}.json.gz`` there.
+SHIPPED_SETS = ("pointnav", "objectnav")
+
+
+def episodes_path(spec: str | Path) -> Path:
+    """An episode file's path: a file, or a shipped set named ``pointnav:test``, ``objectnav:val``..."""
+    from eme_nav.scene.catalog import shipped_scenes_dir
+
+    name, _, split = str(spec).partition(":")
+    if name in SHIPPED_SETS and split and not Path(spec).exists():
+        return shipped_scenes_dir() / "episodes" / name / f"{split}.json.gz"
+    return Path(spec).expanduser()
+
+
 def read_episodes(path: str | Path) -> list[NavEpisode]:
-    """Every episode start of a habitat-lab episode file. As habitat-lab's ``PointNavDatasetV1``
-    does, a ``content/`` folder beside the file (HM3D's and Gibson's v1 splits) adds the episodes
-    of each scene, ``content/{scene}.json.gz``, to the file's own list (empty in those splits)."""
-    path = Path(path).expanduser()
+    """Every episode of a habitat-lab episode file (or a shipped set, :func:`episodes_path`). As
+    habitat-lab's ``PointNavDatasetV1`` does, a ``content/`` folder beside the file (HM3D's and Gibson's v1
+    splits) adds the episodes of each scene, ``content/{scene}.json.gz``, to the file's own list (empty in
+    those splits)."""
+    path = episodes_path(path)
     doc = _read_json_gz(path)
     if not isinstance(doc.get("episodes"), list):
         raise SceneError(
@@ -215,8 +230,8 @@ def write_episodes(path: str | Path, episodes: list[NavEpisode], scene_files: di
         doc["category_to_mp3d_category_id"] = {c: i for i, c in enumerate(categories)}
     path.parent.mkdir(parents=True, exist_ok=True)
     partial = path.with_name(path.name + ".partial")
-    with gzip.open(partial, "wt", encoding="utf-8") as f:
-        json.dump(doc, f)
+    with open(partial, "wb") as raw, gzip.GzipFile("", "wb", fileobj=raw, mtime=0) as f:  # the same bytes each time
+        f.write(json.dumps(doc).encode())
     partial.replace(path)
     return path
 
