@@ -179,3 +179,15 @@ def test_the_old_max_steps_keyword_still_sets_the_episode_length_with_a_warning(
     assert env.unwrapped.config.episode_steps == 7 and env.spec.max_episode_steps == 7
     with pytest.raises(ConfigError, match="give one"):
         ExploreEnv(HOUSE, max_steps=7, episode_steps=8)
+
+
+@pytest.mark.parametrize("task_id, goal_key", [("eme_nav/PointNav-v0", "pointgoal_with_gps_compass"),
+                                               ("eme_nav/ObjectNav-v0", "objectgoal_onehot")])  # fmt: skip
+def test_sb3_trains_on_the_goal_tasks_through_the_image_wrapper(task_id, goal_key):
+    env = ImageObservation(gym.make(task_id, scenes=HOUSE, episode_steps=50))
+    check_env(env)
+    model = PPO("MultiInputPolicy", env, n_steps=32, batch_size=32, n_epochs=1, seed=0, device="cpu")
+    assert isinstance(model.policy.features_extractor.extractors[goal_key], torch.nn.Flatten)
+    assert model.action_space.n == 4  # STOP
+    model.learn(32)
+    assert model.num_timesteps == 32

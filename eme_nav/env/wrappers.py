@@ -21,6 +21,7 @@ from eme_nav.errors import ConfigError
 
 #: The unlabelled category's value in the ``category`` image; labelled ids map into 1..255.
 NO_CATEGORY = 0
+_GOAL_KEYS = ("pointgoal_with_gps_compass", "objectgoal_onehot")  # the goal tasks' goals, passed through
 
 
 class ImageObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
@@ -35,6 +36,8 @@ class ImageObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
         category: only with ``semantic=True``: (1, H, W) uint8, 0 unlabelled, else
             ``1 + category id mod 255`` (lossless for mpcat40's ids). The instance ids are
             dropped: they are numbered per scene and unbounded, so they mean nothing across houses.
+        pointgoal_with_gps_compass / objectgoal_onehot: on PointGoal / ObjectGoal, the goal as the env gives it
+            (distance in metres and bearing in radians / the category one-hot), for the MLP.
 
     Rewards, ``info`` (coverage, explored m², ...) and episode ends pass through unchanged.
     """
@@ -61,6 +64,9 @@ class ImageObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
         }
         if base.config.semantic:
             parts["category"] = spaces.Box(0, 255, (1, h, w), np.uint8)
+        for key in _GOAL_KEYS:
+            if key in base.observation_space.spaces:
+                parts[key] = base.observation_space[key]
         self.observation_space = self._spaces = spaces.Dict(parts)
 
     def observation(self, observation: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -77,4 +83,4 @@ class ImageObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
             category = observation["category"][..., 0]
             labelled = np.where(category >= 0, 1 + category % 255, NO_CATEGORY).astype(np.uint8)
             out["category"] = labelled[None]
-        return out
+        return {**out, **{key: observation[key] for key in _GOAL_KEYS if key in self._spaces.spaces}}
