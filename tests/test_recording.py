@@ -197,3 +197,14 @@ def test_bad_inputs_are_typed_errors(tmp_path, capsys, monkeypatch, recording):
     assert main(["view", str(recording)]) == 2
     err = capsys.readouterr().err
     assert "--web" in err and "http://127.0.0.1:9090/" in err
+
+
+def test_a_goal_task_records_its_goal_distance_and_success(tmp_path):
+    from eme_nav.cli import main
+
+    out = tmp_path / "goal.rrd"
+    code = main(["record", "--scene", "scenes/test/test_001", "--task", "pointgoal", "--agent", "shortest-path",
+                 "--episodes", "1", "--resolution", "32", "--out", str(out)])  # fmt: skip
+    rows = rrd_rows(out)
+    assert code == 0 and rows["/world/shortest-path/ep0/goal"] >= 1
+    assert rows["/plots/success/shortest-path/ep0"] > 2 and rows["/plots/distance_to_goal/shortest-path/ep0"] > 2

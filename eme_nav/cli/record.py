@@ -65,7 +65,10 @@ def add_parser(commands) -> None:
     rc.add_argument("--scene", required=True, help="a scene folder or mesh file, e.g. scenes/test/test_000")
     rc.add_argument("--checkpoint", action=_MethodAction, metavar="CKPT", help="a trained run's ckpt.pt (repeatable)")
     rc.add_argument(
-        "--agent", action=_MethodAction, choices=["random", "frontier"], help="a reference agent (repeatable)"
+        "--agent",
+        action=_MethodAction,
+        choices=["random", "frontier", "shortest-path"],
+        help="a reference agent (repeatable; shortest-path on a goal task)",
     )
     rc.add_argument(
         "--label", action="append", help="one name per --checkpoint/--agent, in order (default: bonus/agent name)"

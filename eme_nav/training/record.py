@@ -36,6 +36,7 @@ from eme_nav.viz.topdown import topdown_image
 
 TIMELINE = "step"
 _COLLISION_COLOR = (220, 40, 40)
+_GOAL_COLOR = (240, 180, 20)  # gold, as on the maps: the goal or its view points
 
 
 @dataclass
@@ -161,6 +162,7 @@ class RerunObserver:
             for plot in ("coverage", "explored_m2"):
                 rl.series_name(rec, f"plots/{plot}/{run}", run, color)
         self.s.runs += self.runs
+        self._log_goals(env)
         self.collisions: list[list[np.ndarray]] = [[] for _ in self.runs]
         self.t = 0
         # the bonus's inputs (uint8: small)
@@ -170,6 +172,22 @@ class RerunObserver:
         self.logits: list[torch.Tensor] = []
         self._keep(obs)
         self._log(env, info)
+
+    def _log_goals(self, env: ExploreVectorEnv) -> None:
+        """On a goal task, each episode's goal in the 3D view: the position, or the category's view points."""
+        nav = self.world.navmap
+        for i, (run, goal) in enumerate(zip(self.runs, env.core.goals)):
+            if goal is None:
+                continue
+            if goal.goal is not None:
+                points = goal.goal[None]
+            else:
+                cells = goal.field.goal_cells
+                heights = nav.storeys[goal.field.storey].height[cells[:, 0], cells[:, 1]]
+                points = np.column_stack([nav.cell_to_world(cells), heights])
+            rl.log_points(self.s.rec, f"world/{run}/goal", points, _GOAL_COLOR)
+            for plot in ("distance_to_goal", "success"):
+                rl.series_name(self.s.rec, f"plots/{plot}/{run}", run, self.colors[i])
 
     def step(self, env: ExploreVectorEnv, actions: np.ndarray, obs: dict[str, np.ndarray], info: dict) -> None:
         self.t += 1
@@ -194,7 +212,7 @@ class RerunObserver:
 
     def _log(self, env: ExploreVectorEnv, info: dict) -> None:
         cfg, rec, t = self.config, self.s.rec, self.t
-        last = t == env.config.episode_steps
+        last = t == env.config.episode_steps or bool(env.ended.all())  # a goal task's episodes may all have ended
         rec.set_time(TIMELINE, sequence=t)
         agents = [env.core.agent(i) for i in range(len(env.core.sim.agents))]
         for i, (run, a) in enumerate(zip(self.runs, agents)):
@@ -205,6 +223,9 @@ class RerunObserver:
                 rl.log_points(rec, f"world/{run}/collisions", np.array(self.collisions[i]), _COLLISION_COLOR)
             rec.log(f"plots/coverage/{run}", rr.Scalars(float(info["coverage"][i])))
             rec.log(f"plots/explored_m2/{run}", rr.Scalars(float(info["explored_m2"][i])))
+            if "distance_to_goal" in info:  # a goal task: how far, and whether it has succeeded
+                rec.log(f"plots/distance_to_goal/{run}", rr.Scalars(float(info["distance_to_goal"][i])))
+                rec.log(f"plots/success/{run}", rr.Scalars(float(info["success"][i])))
         if t % cfg.every == 0 or last:
             if (
                 self.world.tv_texture is not None and self.renderer is not self.world.renderer
@@ -299,7 +320,7 @@ def record(
         )
     settings = replace(settings, scenes=str(paths[0]))
     agents = [
-        make_agent(value if kind == "checkpoint" else None, value if kind == "agent" else None, hardware)
+        make_agent(value if kind == "checkpoint" else None, value if kind == "agent" else None, hardware, settings.task)
         for kind, value in methods
     ]
     if labels is None:
