@@ -129,7 +129,9 @@ def test_bench_render_measures_every_mode_of_each_size(capsys):
     assert [row["size"] for row in r["rows"]] == [16, 24]
     for row in r["rows"]:
         assert set(row["fps"]) == set(MODES) and all(v > 0 for v in row["fps"].values())
-        assert row["rgbd_semantic_vs_raw"] > 0 and row["env_step_vs_rgbd_semantic"] > 0
+        assert (
+            row["rgbd_semantic_vs_raw"] > 0 and row["env_step_vs_rgbd_semantic"] > 0 and row["pointgoal_step_cost"] > 0
+        )
     assert r["world_mb"] > 0  # one world's resident memory, measured in a fresh process
     rows = _table_rows(r["table"])
     assert [row[0] for row in rows[1:]] == ["16", "24"] and rows[1][5] == f"{r['rows'][0]['fps']['env_step']:.0f}"

@@ -80,3 +80,30 @@ def test_a_report_opens_with_a_figure_and_a_table_and_links_its_data(report):
 def test_the_docs_index_lists_every_report():
     listed = {Path(t).name for t in links(ROOT / "docs" / "results.md") if t.startswith("reports/")}
     assert listed >= {p.name for p in REPORTS}
+
+
+# the tasks page's reference-agent table: (label, task's set, agent) in the order it lists them
+NAVIGATION_AGENTS = [
+    ("shortest-path", "pointnav", "shortest-path"),
+    ("random", "pointnav", "random"),
+    ("shortest-path", "objectnav", "shortest-path"),
+    ("frontier", "objectnav", "frontier"),
+    ("random", "objectnav", "random"),
+]
+
+
+def navigation_block() -> str:
+    from eme_nav.training.results import EvalResult, navigation_table
+
+    data = ROOT / "results" / "navigation-agents"
+    results = {f"{label} ({name}:test)": EvalResult.read(data / f"{name}_test_{agent}.json")
+               for label, name, agent in NAVIGATION_AGENTS}  # fmt: skip
+    return navigation_table(results)
+
+
+def test_the_tasks_page_table_is_generated_from_its_results():
+    page = (ROOT / "docs" / "tasks.md").read_text()
+    block = page.split("<!-- agents:start -->\n", 1)[1].split("<!-- agents:end -->", 1)[0]
+    assert block.strip() == navigation_block(), (
+        "docs/tasks.md: put navigation_block() (tests/test_docs.py) between its markers"
+    )

@@ -9,6 +9,7 @@ reuses this loop rather than a copy of it.
 from __future__ import annotations
 
 import pickle
+import sys
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Protocol
@@ -292,7 +293,8 @@ def _starts_by_scene(
     if elsewhere:
         tqdm.write(
             f"eval: {sum(elsewhere.values())} of the {len(starts)} episode starts are on scenes outside "
-            f"{scenes!r} ({', '.join(list(elsewhere)[:3])}{'...' if len(elsewhere) > 3 else ''}): not run"
+            f"{scenes!r} ({', '.join(list(elsewhere)[:3])}{'...' if len(elsewhere) > 3 else ''}): not run",
+            file=sys.stderr,  # beside --json's output, not in it
         )
     return by_scene, without, elsewhere
 

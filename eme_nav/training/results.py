@@ -178,3 +178,21 @@ def _scene_result(episodes: list[Episode]) -> SceneResult:
         episodes=len(episodes),
         navigation=Navigation.of([episodes]),
     )
+
+
+def navigation_table(results: dict[str, EvalResult]) -> str:
+    """A Markdown table of goal-task evaluations, one row per ``{label: result}``: success, SPL and soft SPL
+    with their intervals, and the distance to the goal at the end."""
+
+    def cell(e: Estimate) -> str:
+        return f"{e.mean:.2f} [{e.low:.2f}, {e.high:.2f}]"
+
+    rows = ["| task | agent | episodes | success | SPL | soft SPL | distance to goal at the end (m) |",
+            "|---|---|---|---|---|---|---|"]  # fmt: skip
+    for label, r in results.items():
+        n = r.overall.navigation
+        if n is None:
+            raise ValueError(f"{label}: not a goal task's evaluation (it has no navigation measurements)")
+        rows.append(f"| {r.task} | {label} | {r.overall.episodes} | {cell(n.success)} | {cell(n.spl)} | "
+                    f"{cell(n.soft_spl)} | {n.distance_to_goal.mean:.2f} |")  # fmt: skip
+    return "\n".join(rows)
