@@ -64,9 +64,9 @@ class ImageObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
         }
         if base.config.semantic:
             parts["category"] = spaces.Box(0, 255, (1, h, w), np.uint8)
-        for key in _GOAL_KEYS:
-            if key in base.observation_space.spaces:
-                parts[key] = base.observation_space[key]
+        given = base.observation_space
+        assert isinstance(given, spaces.Dict)  # ExploreEnv's, for the type checker
+        parts.update({key: given[key] for key in _GOAL_KEYS if key in given.spaces})
         self.observation_space = self._spaces = spaces.Dict(parts)
 
     def observation(self, observation: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
