@@ -85,6 +85,25 @@ def test_bench_train_measures_overlap_beside_the_updates_in_turn():
     assert "| PPO, overlap |" in r["table"] and "| — / — /" in r["table"]
 
 
+def test_bench_train_measures_a_goal_task_step_beside_an_explore_step():
+    r = bench_train(
+        TrainConfig(env=EnvSettings(scenes="scenes/train/train_000", num_envs=2, resolution=36)),
+        updates=1,
+        rounds=1,
+        bonuses=("none",),
+        hardware=Hardware(device="cpu"),
+        tasks=("pointgoal",),
+        peak_seconds=0.3,
+    )
+    explore, task = r["variants"]
+    assert (explore["name"], task["name"], task["task"]) == ("none", "none@pointgoal", "pointgoal")
+    assert task["cost_vs_ppo"] == 1.0 and "cost_vs_explore" not in explore
+    assert task["cost_vs_explore"] == round(task["seconds_per_update_total"] / explore["seconds_per_update_total"], 3)
+    assert "| PPO on pointgoal |" in r["table"] and f"{task['cost_vs_explore']:.2f}x PPO exploring" in r["table"]
+    with pytest.raises(ValueError, match="keep none in the bonuses"):
+        bench_train(TrainConfig(), bonuses=("eme",), tasks=("pointgoal",))
+
+
 def test_bench_train_table_shows_the_numbers_it_returns(trained):
     r = trained
     rows = _table_rows(r["table"])

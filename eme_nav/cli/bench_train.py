@@ -29,6 +29,7 @@ def run(args) -> int:
         thread_policies=policies,
         background_load=args.background_load,
         with_overlap=args.with_overlap,
+        tasks=tuple(args.tasks),
     )
     print(json.dumps(result, indent=2) if args.json else result["table"])
     return 0
@@ -60,6 +61,13 @@ def add_parser(commands) -> None:
         "--with-overlap",
         action="store_true",
         help="measure every variant also with --overlap (the next rollout collected beside the update)",
+    )
+    bt.add_argument(
+        "--tasks",
+        nargs="+",
+        default=[],
+        choices=["pointgoal", "objectgoal"],
+        help="also measure plain PPO on each goal task (dense reward) beside plain PPO exploring: a task step's cost",
     )
     bt.add_argument("--json", action="store_true", help="print the result as JSON instead of a table")
     add_hardware_args(bt)

@@ -47,9 +47,10 @@ class Variant:
     bonus: str
     hardware: Hardware
     overlap: bool = False
+    task: str = "explore"  # a goal task trains with its dense reward
 
     def name(self, several_settings: bool) -> str:
-        name = self.bonus + ("+overlap" if self.overlap else "")
+        name = self.bonus + ("+overlap" if self.overlap else "") + ("" if self.task == "explore" else f"@{self.task}")
         if not several_settings:
             return name
         h = self.hardware
@@ -111,8 +112,10 @@ def _env_seconds(vec: ExploreVectorEnv, actions: np.ndarray) -> float:
 def _timed_updates(config: TrainConfig, variant: Variant, total_steps: int) -> list[dict]:
     """The metrics rows of a ``total_steps``-step training run of ``variant``, less the first update (a warm-up)."""
     with tempfile.TemporaryDirectory() as tmp:
+        goal = variant.task != "explore"
         cfg = replace(
             config,
+            env=replace(config.env, task=variant.task, reward="dense" if goal else config.env.reward),
             bonus=replace(config.bonus, name=variant.bonus),
             run=replace(config.run, total_steps=total_steps, overlap=variant.overlap),
         )
@@ -168,6 +171,7 @@ def _variant_row(
         "name": name,
         "bonus": variant.bonus,
         "overlap": variant.overlap,
+        "task": variant.task,
         "hardware": variant.hardware.describe(),
         "learner_threads_used": round(float(np.mean(threads_used)), 2),
         "sps": round(per_update / total, 1),
@@ -182,16 +186,20 @@ def _variant_row(
 
 
 def _add_cost_vs_ppo(rows: list[dict[str, Any]], variants: list[Variant]) -> None:
-    """Each row's seconds per update against plain PPO's under the same hardware setting and the same overlap
-    (None without one)."""
+    """Each row's seconds per update against plain PPO's under the same hardware setting, overlap and task (None
+    without one); a goal task's row also against plain PPO exploring (``cost_vs_explore``: a task step's cost)."""
+
+    def ppo(v: Variant, task: str) -> dict[str, Any] | None:
+        same = (q for q, w in zip(rows, variants) if w == Variant("none", v.hardware, v.overlap, task))
+        return next(same, None)
+
+    def ratio(r: dict[str, Any], base: dict[str, Any] | None) -> float | None:
+        return round(r["seconds_per_update_total"] / base["seconds_per_update_total"], 3) if base else None
+
     for r, v in zip(rows, variants):
-        same = (
-            q
-            for q, w in zip(rows, variants)
-            if w.bonus == "none" and (w.hardware, w.overlap) == (v.hardware, v.overlap)
-        )
-        ppo = next(same, None)
-        r["cost_vs_ppo"] = round(r["seconds_per_update_total"] / ppo["seconds_per_update_total"], 3) if ppo else None
+        r["cost_vs_ppo"] = ratio(r, ppo(v, v.task))
+        if v.task != "explore":
+            r["cost_vs_explore"] = ratio(r, ppo(v, "explore"))
 
 
 def bench_train(
@@ -204,6 +212,7 @@ def bench_train(
     thread_policies: tuple[tuple[int, int | None], ...] | None = None,
     background_load: int = 0,
     with_overlap: bool = False,
+    tasks: tuple[str, ...] = (),
     peak_seconds: float = 2.0,
 ) -> dict:
     """Steps/s and seconds per phase of every variant of the training ``config`` (its scenes,
@@ -214,14 +223,17 @@ def bench_train(
     learner threads ``None``: the automatic choice), each also with ``--overlap`` when
     ``with_overlap``. A variant's learner threads are reported as the mean count its updates
     used; its seconds per update are the updates' wall time (rollout and learning, which
-    ``--overlap`` runs side by side), beside each phase's own seconds. The machine's fp32 peak is
-    measured for ``peak_seconds`` before the variants and again after them.
+    ``--overlap`` runs side by side), beside each phase's own seconds. Each goal task of ``tasks`` adds plain PPO
+    on it (dense reward, the goal observation, STOP) beside plain PPO exploring: what a task step costs in
+    training. The machine's fp32 peak is measured for ``peak_seconds`` before the variants and again after them.
     """
     scenes, envs, seed = config.env.scenes, config.env.num_envs, config.run.seed
     settings = _hardware_settings(hardware, precisions, thread_policies)
-    variants = [
-        Variant(b, h, o) for h in settings for o in ((False, True) if with_overlap else (False,)) for b in bonuses
-    ]
+    overlaps = (False, True) if with_overlap else (False,)
+    variants = [Variant(b, h, o) for h in settings for o in overlaps for b in bonuses]
+    variants += [Variant("none", h, o, task) for task in tasks for h in settings for o in overlaps]
+    if tasks and not any(v.bonus == "none" and v.task == "explore" for v in variants):
+        raise ValueError("a task's step cost is measured against plain PPO exploring: keep none in the bonuses")
     names = [v.name(len(settings) > 1) for v in variants]
     per_update = envs * config.ppo.num_steps
     vec = ExploreVectorEnv(envs, scenes, config.env_config(), data_root=config.env.data_root)
@@ -297,7 +309,9 @@ def _table(r: dict) -> str:
     for v in r["variants"]:
         s, h = v["seconds_per_update"], v["hardware"]
         label = ("PPO" if v["bonus"] == "none" else f"PPO + {v['bonus']}") + (", overlap" if v["overlap"] else "")
-        cost = f"{v['cost_vs_ppo']:.2f}x" if v["cost_vs_ppo"] else "—"
+        label += f" on {v['task']}" if v.get("task", "explore") != "explore" else ""
+        explore = v.get("cost_vs_explore")
+        cost = f"{explore:.2f}x PPO exploring" if explore else f"{v['cost_vs_ppo']:.2f}x" if v["cost_vs_ppo"] else "—"
         lines.append(
             f"| {label} | {h['precision']} | {h['rollout_threads']}/{h['torch_threads']} "
             f"({v['learner_threads_used']:g}) | {v['sps']:.0f} | "
