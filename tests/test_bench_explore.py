@@ -437,3 +437,50 @@ def test_ablation_settings_reach_the_training_runs():
     assert bench(("rnd",)).train_config("rnd", 0).coef == 1.0
     assert bench(("rnd",), normalize=False).train_config("rnd", 0).bonus.normalize is False
     assert bench(("rnd",)).train_config("rnd", 0).bonus.normalize
+
+
+def test_a_goal_task_benchmark_scores_success_and_spl_over_ppo_alone(tiny, tmp_path):
+    """--task pointgoal: every method trains with the task's reward and is evaluated on the first episodes of the
+    shipped test set; success and SPL get the IQM and P(improvement) coverage gets, PPO alone among the baselines."""
+    goal = {"methods": ("none", "eme", "random", "shortest-path"), "seeds": 1, "eval_points": 1,
+            "train.env.task": "pointgoal", "train.env.reward": "dense", "train.env.episode_steps": 300}  # fmt: skip
+    with pytest.raises(ConfigError, match="no shipped pointgoal episode set for --test-scenes"):
+        replace_paths(tiny, goal)  # a folder of houses has no shipped set: it needs a file
+    with pytest.raises(ConfigError, match="--test-episodes nope.json.gz: no such episode file"):
+        replace_paths(tiny, {**goal, "test_episodes": "nope.json.gz"})
+    config = replace_paths(tiny, {**goal, "test_episodes": "pointnav:test"})  # it names the folder's houses too
+    summary = _run(config, tmp_path)
+    evaluated = _eval(tmp_path, "none", 0)
+    assert evaluated["task"] == "pointgoal" and evaluated["overall"]["episodes"] == len(HOUSES)  # the first per house
+    assert "episode_success" in read_metrics(tmp_path / "runs" / "eme" / "seed0")[0]
+    rows = summary["methods"]
+    for m, row in rows.items():
+        nav = row["clean"]["navigation"]
+        assert set(nav) == {"success", "spl"} and np.array(nav["spl"]["scores"]).shape == (1, len(HOUSES))
+        assert set(nav["spl"].get("prob_improvement", {})) == {"none", "random", "eme"} - {m}
+    oracle = rows["shortest-path"]["clean"]["navigation"]
+    assert oracle["success"]["iqm"]["value"] == 1.0 and oracle["spl"]["iqm"]["value"] > 0.8  # the metric's check
+    assert oracle["spl"]["prob_improvement"]["random"]["p"] >= 0.5
+    assert rows["eme"]["heldout_curve"]["score"] == "success"
+    page = (tmp_path / "summary.md").read_text()
+    assert "| method | success IQM [95% CI] | SPL IQM [95% CI]" in page and "`pointnav:test`" in page
+    assert (tmp_path / "task_iqm.png").exists()
+
+
+def test_the_cli_gives_a_goal_task_its_reference_agents(tmp_path, monkeypatch):
+    from eme_nav import cli
+    from eme_nav.jobs import bench_explore
+
+    seen = {}
+
+    def record(config, out, **_):
+        seen["config"] = config
+        (Path(out) / "summary.md").write_text("")
+
+    monkeypatch.setattr(bench_explore, "run_benchmark", record)
+    assert cli.main(["bench", "explore", "--task", "pointgoal", "--reward", "sparse", "--out", str(tmp_path)]) == 0
+    config = seen["config"]
+    assert config.methods[-2:] == ("random", "shortest-path") and "frontier" not in config.methods
+    assert config.train_config("eme", 0).env.reward == "sparse" and config.eval_settings(0).task == "pointgoal"
+    assert config.eval_settings(0).first_episodes == config.episodes
+    assert cli.main(["bench", "explore", "--test-episodes", "pointnav:test", "--out", str(tmp_path)]) == 2

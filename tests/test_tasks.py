@@ -252,3 +252,22 @@ def test_the_shipped_episode_sets_are_named_by_set_and_split_and_regenerate_byte
         again = tmp_path / f"{name}.json.gz"
         assert main(["episodes", "--task", task, "--scenes", "val", "--per-scene", "25", "--out", str(again)]) == 0
         assert again.read_bytes() == shipped.read_bytes(), f"regenerate {shipped} with eme-nav episodes"
+
+
+def test_the_difficulty_flags_reach_the_episodes_drawn_in_training_and_an_eval_takes_a_files_first(tmp_path):
+    from eme_nav.cli import main
+    from eme_nav.scene.episodes import read_episodes
+    from eme_nav.sim.navigation import EpisodeRules
+    from eme_nav.training.config import EnvSettings, EvalSettings, TrainConfig
+    from eme_nav.training.evaluate import first_per_scene
+
+    config = TrainConfig(env=EnvSettings(task="pointgoal", reward="sparse", min_geodesic=2, max_geodesic=6))
+    assert config.env_config().task.episodes == EpisodeRules(min_geodesic=2, max_geodesic=6)
+    with pytest.raises(ConfigError, match=r"geodesic range \[6, 2\] m is empty"):
+        TrainConfig(env=EnvSettings(task="pointgoal", reward="sparse", min_geodesic=6, max_geodesic=2))
+    with pytest.raises(ConfigError, match="takes an --episodes-file"):
+        EvalSettings(first_episodes=2)
+    episodes = read_episodes("pointnav:test")
+    first = first_per_scene(episodes, 2)
+    assert len(first) == 2 * len({e.scene for e in episodes}) and first[:2] == episodes[:2]
+    assert main(["eval", "--agent", "random", "--first-episodes", "2", "--out", str(tmp_path)]) == 2

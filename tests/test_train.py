@@ -144,7 +144,9 @@ def test_kept_checkpoints_the_bonus_options_and_the_logged_diagnostics(runs):
     assert not list(run.glob("bonus_bulky_u*.pt"))  # the replay buffer's file goes once the run is complete
     rows = read_metrics(run)
     assert [int(r["bonus_replay"]) for r in rows] == [32, 64, 64, 64]  # --bonus-option replay=64: two rollouts
-    for key in ("grad_clipped", "grad_norm_policy", "grad_norm_value", "bonus_turn_vs_forward", "bonus_scale_above_one",
+    for key in ("grad_clipped", "grad_norm_policy", "grad_norm_value", "bonus_turn_vs_forward", "bonus_turn",
+                "bonus_forward_free", "bonus_forward_partial", "bonus_forward_blocked", "forward_free_share",
+                "bonus_scale_above_one",
                 "bonus_scale_mean", "bonus_scale_max", "bonus_d_E_drift", "bonus_kl", "bonus_bootstrap",
                 "bonus_reward_gap", "bonus_metric_loss"):  # fmt: skip
         assert key in rows[0], key
@@ -572,3 +574,25 @@ def test_demo_writes_its_views_plots_maps_and_summary(tmp_path, capsys):
     assert not (tmp_path / "other").exists()  # refused before any work
     assert main(["demo", "--resume", "--out", str(tmp_path / "fresh")]) == 2
     assert "no checkpoint" in capsys.readouterr().err
+
+
+def test_the_bonus_is_split_by_move_turns_and_free_partial_and_blocked_forward_steps():
+    """A blocked forward step (which pays a novelty bonus nothing) is kept apart from a free one, by the poses."""
+    import math
+
+    from eme_nav.sim.agent import ACTIONS
+    from eme_nav.training.train import bonus_by_move, move_kinds
+
+    f, left = ACTIONS["move_forward"], ACTIONS["turn_left"]
+    actions = torch.tensor([[f, f, f, left, f]])
+    poses = torch.zeros(1, 5, 4)
+    next_poses = poses.clone()
+    next_poses[0, :, 0] = torch.tensor([0.25, 0.1, 0.0, 0.0, 0.0])  # free, partial (a slide), blocked, a turn
+    next_poses[0, 4, :2] = torch.tensor([0.15, 0.2])  # 0.25 m diagonally: free
+    kinds = move_kinds(actions, poses, next_poses, step=0.25)
+    assert [int(kinds[k].sum()) for k in ("turn", "forward_free", "forward_partial", "forward_blocked")] == [1, 2, 1, 1]
+    paid = bonus_by_move(torch.tensor([[2.0, 1.0, 0.0, 0.5, 4.0]]), kinds)
+    assert (paid["bonus_turn"], paid["bonus_forward_free"], paid["bonus_forward_partial"]) == (0.5, 3.0, 1.0)
+    assert paid["bonus_forward_blocked"] == 0.0 and paid["forward_free_share"] == 0.5
+    turning = move_kinds(torch.tensor([[left]]), poses[:, :1], poses[:, :1], 0.25)
+    assert math.isnan(bonus_by_move(torch.ones(1, 1), turning)["forward_free_share"])  # no forward attempt

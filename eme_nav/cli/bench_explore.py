@@ -20,12 +20,14 @@ def _methods(text: str) -> tuple[str, ...]:
 
 def config_from_args(args: argparse.Namespace):
     from eme_nav.bonus.registry import BONUSES
-    from eme_nav.jobs.explore_config import ExploreBenchConfig
+    from eme_nav.jobs.explore_config import ExploreBenchConfig, default_methods
     from eme_nav.options import given, replace_paths
 
     base = base_config(args, ExploreBenchConfig)
     values = given(args, args.config_flags)
-    methods = base.methods if args.methods is None else _methods(args.methods)
+    task = values.get("train.env.task", base.train.env.task)
+    default = base.methods if getattr(args, "config", None) else default_methods(task)  # the task's reference agents
+    methods = default if args.methods is None else _methods(args.methods)
     learned = [m for m in methods if m in BONUSES]
     # the template is checked as one learned method's run, so that its bonus options are that method's
     return replace_paths(base, {**values, "methods": methods, **({"train.bonus.name": learned[0]} if learned else {})})
@@ -58,7 +60,7 @@ def add_parser(commands) -> None:
         default=None,
         metavar="M1,M2,...",
         help="comma-separated bonuses and reference agents (default: EME, its ablations, the six baselines, random "
-        "and frontier)",
+        "and frontier; on PointGoal random and shortest-path, on ObjectGoal all three)",
     )
     from eme_nav.jobs.explore_config import ExploreBenchConfig
 

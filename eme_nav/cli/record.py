@@ -20,7 +20,7 @@ class _MethodAction(argparse.Action):
 
 
 # record's episodes, as eval's settings declare them; the scene is one, given by --scene
-EVAL_SKIP = ("scenes", "data_root", "episodes_file", "noisy_tv")
+EVAL_SKIP = ("scenes", "data_root", "episodes_file", "first_episodes", "noisy_tv")
 
 
 def _eval_defaults():

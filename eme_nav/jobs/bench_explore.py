@@ -1,14 +1,16 @@
-"""The head-to-head benchmark: every method, reward-free, same PPO, same budget, same seeds.
+"""The head-to-head benchmark: every method, same PPO, same budget, same seeds; reward-free exploration or a goal
+task with its reward.
 
 For each learned method and seed: train on the train split, then evaluate on the test split
 (scenes never seen in training) and on its Noisy-TV variant; evaluate the checkpoints kept along
 the way on the test split (the held-out learning curve) and the final policy on any extra unseen
-scenes. The reference agents (``random``, ``frontier``) are only evaluated. Seed ``s`` trains
-with seed ``s`` and is evaluated with eval seed ``s`` — the same start poses for every method,
-so seeds are paired across methods.
+scenes. The reference agents (``random``, ``frontier``, on goal tasks ``shortest-path``) are only
+evaluated. Seed ``s`` trains with seed ``s`` and is evaluated with eval seed ``s`` — the same start
+poses for every method, so seeds are paired across methods.
 
 Methods are compared on a (seeds x test houses) score matrix with the IQM, stratified-bootstrap
-intervals and the probability of improvement (:mod:`eme_nav.statistics`).
+intervals and the probability of improvement (:mod:`eme_nav.statistics`): of coverage, and on a goal task of
+success and SPL too.
 
 Every job (one method and seed, or the side-by-side speed measurement) writes its results
 atomically into its own folder and is skipped when they exist, so a killed benchmark picks up
@@ -26,7 +28,6 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from eme_nav.agents import AGENTS
 from eme_nav.bonus.registry import BONUSES
 from eme_nav.errors import ConfigError
 from eme_nav.jobs.explore_config import ExploreBenchConfig, curve_path, extra_path, job_dir, job_done
@@ -98,8 +99,8 @@ def _run_job(config: ExploreBenchConfig, out: Path, method: str, seed: int, hard
     """Train (resuming a half-done run) and run every missing evaluation of one method and seed."""
     d = job_dir(out, method, seed)
     d.mkdir(parents=True, exist_ok=True)
-    if method in AGENTS:
-        agent, env_config = AGENTS[method](), config.train_config("none", seed).env_config()
+    if method in config.agents:
+        agent, env_config = config.agents[method](), config.train_config("none", seed).env_config()
     else:
         cfg = config.train_config(method, seed)
         if not (d / "train.json").exists():
@@ -127,7 +128,9 @@ def _run_job(config: ExploreBenchConfig, out: Path, method: str, seed: int, hard
     for scene in config.extra_test_scenes:
         path = extra_path(d, scene)
         if not path.exists():
-            settings = replace(config.eval_settings(seed), scenes=scene, data_root=None)
+            # sampled episodes (goals drawn by the task's rules): the test split's episode file is not for them
+            settings = replace(config.eval_settings(seed), scenes=scene, data_root=None, episodes_file=None,
+                               first_episodes=None)  # fmt: skip
             result = evaluate(agent, settings, env_config, out=path.with_suffix(""), progress=False)
             write_json_atomic(result.to_json(), path)
 
@@ -145,7 +148,7 @@ def _curve_points(config: ExploreBenchConfig, run: Path, cfg: TrainConfig, hardw
             result = EvalResult.read(run / "eval_clean.json")
         else:
             agent = PolicyAgent(kept_checkpoint(run, update), hardware)
-            settings = replace(config.eval_settings(cfg.run.seed), episodes=config.curve_episodes)
+            settings = config.eval_settings(cfg.run.seed, episodes=config.curve_episodes)
             result = evaluate(agent, settings, cfg.env_config(), progress=False)
         path.parent.mkdir(exist_ok=True)
         point = CurvePoint(

@@ -47,6 +47,9 @@ UPDATE = {
 }
 BONUS = {
     "turn / forward bonus": ("bonus_turn_vs_forward", _column("bonus_turn_vs_forward")),
+    "free forward / turn bonus": ("bonus_forward_free", lambda r: _ratio(r, "bonus_forward_free", "bonus_turn")),
+    "blocked forward bonus": ("bonus_forward_blocked", _column("bonus_forward_blocked")),
+    "free share of forward": ("forward_free_share", _column("forward_free_share")),
     "factor > 1": ("bonus_scale_above_one", _column("bonus_scale_above_one")),
     "mean factor": ("bonus_scale_mean", _column("bonus_scale_mean")),
     "largest factor": ("bonus_scale_max", _column("bonus_scale_max")),

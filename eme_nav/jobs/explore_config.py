@@ -12,13 +12,20 @@ from eme_nav.options import setting, to_dict
 from eme_nav.training.config import EvalSettings, RunSettings, TrainConfig
 
 
-def default_methods() -> tuple[str, ...]:
+def default_methods(task: str = "explore") -> tuple[str, ...]:
     """Every benchmarked bonus of the registry (:func:`eme_nav.bonus.registry.benchmarked_bonuses`),
-    then the reference agents: adding a bonus adds it to the default head-to-head."""
-    from eme_nav.agents import AGENTS
+    then the task's reference agents: adding a bonus adds it to the default head-to-head."""
     from eme_nav.bonus.registry import benchmarked_bonuses
 
-    return (*benchmarked_bonuses(), *AGENTS)
+    return (*benchmarked_bonuses(), *REFERENCE_AGENTS[task])
+
+
+# the reference agents a task's benchmark compares against: chance and a ceiling (frontier never stops on PointGoal)
+REFERENCE_AGENTS = {
+    "explore": ("random", "frontier"),
+    "pointgoal": ("random", "shortest-path"),
+    "objectgoal": ("random", "frontier", "shortest-path"),
+}
 
 
 def benchmark_template() -> TrainConfig:
@@ -35,15 +42,26 @@ class ExploreBenchConfig:
     learned method's run is it with ``bonus.name`` the method, ``run.seed`` the seed and the
     checkpoints of the held-out curve kept, so ``train`` and ``bench explore`` run the same thing
     from the same flags. ``--bonus-option`` reaches every learned method, so each must accept it.
-    The reference agents (``random``, ``frontier``) are evaluated in the template's environment.
+    The reference agents (``random``, ``frontier``; on a goal task also ``shortest-path``) are evaluated in the
+    template's environment. On a goal task (``--task``) every method trains on it, with its reward, and is
+    evaluated on one episode file's first ``episodes`` per test scene (``test_episodes_file``).
     """
 
     train: TrainConfig = field(default_factory=benchmark_template)
     methods: tuple[str, ...] = setting(
-        flag=None, factory=default_methods, help="learned bonuses and reference agents, in table order"
+        flag=None,
+        factory=default_methods,
+        help="learned bonuses and reference agents, in table order (the command line's default is the task's)",
     )
     seeds: int = setting(5, flag="--seeds", help="seeds 0..N-1 of every method")
     test_scenes: str = setting("test", flag="--test-scenes", help="the held-out split (or folder) of the evaluation")
+    test_episodes: str | None = setting(
+        None,
+        flag="--test-episodes",
+        metavar="FILE.json.gz",
+        help="on a goal task, the habitat episode file every method is evaluated on, its first --episodes per scene "
+        "(default: the task's shipped set of the test split, e.g. pointnav:test)",
+    )
     episodes: int = setting(3, flag="--episodes", help="evaluation episodes per test scene")
     eval_points: int = setting(
         4,
@@ -68,12 +86,18 @@ class ExploreBenchConfig:
     extra: dict = field(default_factory=dict)  # recorded as given, for provenance (e.g. the command)
 
     def __post_init__(self) -> None:
-        from eme_nav.agents import AGENTS
         from eme_nav.bonus.registry import BONUSES
 
-        unknown = [m for m in self.methods if m not in BONUSES and m not in AGENTS]
+        agents = self.agents
+        unknown = [m for m in self.methods if m not in BONUSES and m not in agents]
         if unknown:
-            raise ConfigError(f"unknown method(s) {', '.join(unknown)}: choose from {', '.join((*BONUSES, *AGENTS))}")
+            raise ConfigError(
+                f"unknown method(s) {', '.join(unknown)}: choose from {', '.join((*BONUSES, *agents))} (the bonuses, "
+                f"then the {self.task} task's reference agents)"
+            )
+        if self.test_episodes is not None and self.task == "explore":
+            raise ConfigError("--test-episodes takes a goal task's episodes: add --task pointgoal or objectgoal")
+        self._check_test_episodes()
         if len(set(self.methods)) != len(self.methods) or not self.methods:
             raise ConfigError(f"--methods must name each method once, got {','.join(self.methods)}")
         if self.seeds < 1 or self.workers < 1 or self.episodes < 1 or self.sps_rounds < 0:
@@ -92,6 +116,38 @@ class ExploreBenchConfig:
             self.train_config(method, 0)
 
     @property
+    def task(self) -> str:
+        return self.train.env.task
+
+    @property
+    def agents(self) -> dict:
+        """The reference agents that run on the benchmark's task, by name."""
+        from eme_nav.agents import agents_for
+
+        return agents_for(self.task)
+
+    @property
+    def test_episodes_file(self) -> str | None:
+        """The goal task's evaluation episodes: ``--test-episodes``, or the shipped set of the test split."""
+        if self.task == "explore":
+            return None
+        return self.test_episodes or f"{'pointnav' if self.task == 'pointgoal' else 'objectnav'}:{self.test_scenes}"
+
+    def _check_test_episodes(self) -> None:
+        """A goal task's evaluation episodes exist before any job starts."""
+        from eme_nav.scene.episodes import episodes_path
+
+        file = self.test_episodes_file
+        if file is None or episodes_path(file).is_file():
+            return
+        if self.test_episodes is None:
+            raise ConfigError(
+                f"no shipped {self.task} episode set for --test-scenes {self.test_scenes!r} ({file}): give "
+                "--test-episodes FILE.json.gz (eme-nav episodes makes one)"
+            )
+        raise ConfigError(f"--test-episodes {file}: no such episode file (eme-nav episodes makes one)")
+
+    @property
     def learned(self) -> tuple[str, ...]:
         from eme_nav.bonus.registry import BONUSES
 
@@ -107,12 +163,18 @@ class ExploreBenchConfig:
         keep = curve_updates(config.num_updates, self.eval_points)
         return replace(config, run=replace(config.run, keep_checkpoints=keep))
 
-    def eval_settings(self, seed: int, noisy_tv: bool = False) -> EvalSettings:
-        """How every final policy and reference agent is evaluated on the test split (eval seed ``seed``)."""
+    def eval_settings(self, seed: int, noisy_tv: bool = False, episodes: int | None = None) -> EvalSettings:
+        """How every final policy and reference agent is evaluated on the test split (eval seed ``seed``):
+        ``episodes`` per scene (default ``--episodes``), sampled, or on a goal task the episode file's first."""
+        n = self.episodes if episodes is None else episodes
+        file = self.test_episodes_file
         return EvalSettings(
             scenes=self.test_scenes,
             data_root=self.train.env.data_root,
-            episodes=self.episodes,
+            episodes=n,
+            episodes_file=file,
+            first_episodes=n if file else None,
+            task=self.task,
             episode_steps=self.train.env.episode_steps,
             seed=seed,
             noisy_tv=noisy_tv,

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 
 from eme_nav.jobs.explore_config import ExploreBenchConfig, scene_name
-from eme_nav.jobs.explore_results import BenchmarkSummary, HeldOutCurve, Interval, MethodSummary, Scores
-from eme_nav.jobs.explore_summary import BASELINES
+from eme_nav.jobs.explore_results import BenchmarkSummary, HeldOutCurve, Interval, MethodSummary, Scores, TaskScores
+from eme_nav.jobs.explore_summary import baselines, curve_score
 from eme_nav.training.results import MeanStd
 from eme_nav.training.run_folder import write_json_atomic
 from eme_nav.viz.plots import plot_bars, plot_curves, plot_interval_curves, plot_intervals
@@ -42,9 +42,41 @@ def _known(iqm: Interval | None) -> Interval:
     return iqm
 
 
-def _p(r: Scores, baseline: str) -> str:
+def _p(r: Scores | TaskScores, baseline: str) -> str:
     p = r.improvement(baseline)
     return _ci(p.p, p.ci, 2) if p else "—"
+
+
+def _navigation_markdown(config: ExploreBenchConfig, summary: BenchmarkSummary) -> list[str]:
+    """A goal task's table per evaluation: success and SPL, IQM [95% CI] over seeds x houses, and P(improvement)."""
+    if config.task == "explore":
+        return []
+    lines = [
+        f"On the {config.task} task ({config.train.env.reward} reward), evaluated on the first {config.episodes} "
+        f"episodes per house of `{config.test_episodes_file}` (habitat's success and SPL; P(X > Y) as for coverage "
+        "below, over the same score matrices; PPO alone is `none`):",
+    ]
+    for name, title in (("clean", ""), ("noisy", "With the Noisy-TV screen in every test scene:")):
+        lines += (
+            [""]
+            + ([title, ""] if title else [])
+            + [
+                "| method | success IQM [95% CI] | SPL IQM [95% CI] | success mean ± std | P(success > PPO) "
+                "| P(SPL > PPO) | P(SPL > random) | P(SPL > EME) |",
+                "|---|---|---|---|---|---|---|---|",
+            ]
+        )
+        for m, r in summary.methods.items():
+            nav = r.scores_of(name).navigation or {}
+            if not nav:
+                continue
+            success, spl = nav["success"], nav["spl"]
+            lines.append(
+                f"| {m} | {_ci(success.iqm.value, success.iqm.ci)} | {_ci(spl.iqm.value, spl.iqm.ci)} | "
+                f"{_pm(success.mean)} | {_p(success, 'none')} | {_p(spl, 'none')} | {_p(spl, 'random')} | "
+                f"{_p(spl, 'eme')} |"
+            )
+    return lines + ["", "Coverage on the same episodes:", ""]
 
 
 def summary_markdown(config: ExploreBenchConfig, summary: BenchmarkSummary) -> str:
@@ -64,7 +96,8 @@ def summary_markdown(config: ExploreBenchConfig, summary: BenchmarkSummary) -> s
         if interim
         else []
     ) + [
-        f"Held-out coverage after {t.run.total_steps:,} {'reward-free ' if env.reward == 'none' else ''}training "
+        f"Held-out {'coverage' if c.task == 'explore' else c.task + ' results'} after {t.run.total_steps:,} "
+        f"{'reward-free ' if env.reward == 'none' else ''}training "
         f"steps ({env.num_envs} envs, {env.resolution}x{env.resolution} RGB-D, "
         f"{'CNN + GRU' if t.policy.recurrent else 'feed-forward CNN'} policy) "
         f"on `{env.scenes}`{' with the Noisy-TV screen on' if env.noisy_tv else ''}"
@@ -82,6 +115,7 @@ def summary_markdown(config: ExploreBenchConfig, summary: BenchmarkSummary) -> s
         f"{stats.replicates:,} stratified-bootstrap replicates (seeds resampled with replacement within each house; "
         f"numpy seed {stats.seed}), as in rliable (Agarwal et al. 2021).",
         "",
+        *_navigation_markdown(c, summary),
         "| method | IQM [95% CI] | mean ± std | P(> random) | P(> EME) | explored m² | forward moves | train steps/s "
         "| cost vs PPO |",
         "|---|---|---|---|---|---|---|---|---|",
@@ -129,7 +163,8 @@ def _curve_markdown(config: ExploreBenchConfig, summary: BenchmarkSummary) -> li
     steps = learned[0].steps or []
     lines = [
         "",
-        f"Held-out coverage during training (clean `{config.test_scenes}`, IQM [95% CI] over seeds x houses; "
+        f"Held-out {learned[0].score or 'coverage'} during training (clean `{config.test_scenes}`, IQM [95% CI] over "
+        "seeds x houses; "
         f"{config.curve_episodes} episode(s) per scene at each point, the final policy's evaluation at the last; "
         "reference agents do not learn):",
         "",
@@ -213,6 +248,16 @@ def _plots(config: ExploreBenchConfig, summary: BenchmarkSummary, out: Path) -> 
             "coverage ratio",
             f"{title} ({config.test_scenes})",
         )
+    if config.task != "explore":
+        plot_intervals(
+            {
+                label: {m: _triple(s.iqm.value, s.iqm.ci) for m, r in methods.items() if (s := _task_score(r, score))}
+                for score, label in (("success", "success"), ("spl", "SPL"))
+            },
+            out / "task_iqm.png",
+            "IQM, 95% CI",
+            f"held-out success and SPL ({config.task}, {config.seeds} seeds x {len(summary.houses or [])} houses)",
+        )
     plot_intervals(
         {
             label: {m: _interval_row(r, name) for m, r in methods.items()}
@@ -224,17 +269,17 @@ def _plots(config: ExploreBenchConfig, summary: BenchmarkSummary, out: Path) -> 
     )
     for name, suffix in (("clean", ""), ("noisy", ", Noisy-TV")):
         series = {
-            f"over {'EME' if b == 'eme' else b}": {
-                m: _triple(p.p, p.ci) for m, r in methods.items() if (p := r.scores_of(name).improvement(b))
+            f"over {_baseline_label(b)}": {
+                m: _triple(p.p, p.ci) for m, r in methods.items() if (p := _headline(r, name, config.task, b))
             }
-            for b in BASELINES
+            for b in baselines(config.task)
             if b in methods
         }
         if any(series.values()):
             plot_intervals(
                 {k: v for k, v in series.items() if v},
                 out / f"prob_improvement_{name}.png",
-                "P(method > baseline), 95% CI",
+                f"P(method > baseline), 95% CI{'' if config.task == 'explore' else ', SPL'}",
                 f"probability of improvement{suffix}",
                 reference=0.5,
             )
@@ -247,10 +292,26 @@ def _plots(config: ExploreBenchConfig, summary: BenchmarkSummary, out: Path) -> 
                 learned,
                 out / "heldout_curve.png",
                 "training steps",
-                "coverage ratio (IQM, 95% CI)",
-                f"held-out coverage during training ({config.test_scenes})",
+                f"{curve_score(config.task)} (IQM, 95% CI)",
+                f"held-out {curve_score(config.task)} during training ({config.test_scenes})",
                 flat=flat,
             )
+
+
+def _baseline_label(baseline: str) -> str:
+    return {"eme": "EME", "none": "PPO alone"}.get(baseline, baseline)
+
+
+def _task_score(r: MethodSummary, score: str, evaluation: str = "clean") -> TaskScores | None:
+    return (r.scores_of(evaluation).navigation or {}).get(score)
+
+
+def _headline(r: MethodSummary, evaluation: str, task: str, baseline: str):
+    """P(improvement) of what the task is judged on: coverage when exploring, SPL on a goal task."""
+    if task == "explore":
+        return r.scores_of(evaluation).improvement(baseline)
+    score = _task_score(r, "spl", evaluation)
+    return score.improvement(baseline) if score else None
 
 
 def _interval_row(r: MethodSummary, evaluation: str) -> tuple[float, float, float]:

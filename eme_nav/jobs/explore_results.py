@@ -35,6 +35,23 @@ class Improvement:
     ci: list[float]
 
 
+NAVIGATION_SCORES = ("success", "spl")  # a goal task's scores, beside coverage
+
+
+@dataclass(frozen=True, kw_only=True)
+class TaskScores:
+    """One goal-task score (success or SPL) of one method on one evaluation, as coverage's are reported."""
+
+    mean: MeanStd  # of the seeds' overall values
+    iqm: Interval
+    mean_ci: list[float]
+    scores: list[list[float]]  # (seeds, houses): each seed's mean over its episodes on each house
+    prob_improvement: dict[str, Improvement] | None = None
+
+    def improvement(self, baseline: str) -> Improvement | None:
+        return (self.prob_improvement or {}).get(baseline)
+
+
 @dataclass(frozen=True, kw_only=True)
 class Scores:
     """One method on one evaluation: over seeds, and over the (seeds x houses) score matrix."""
@@ -48,6 +65,7 @@ class Scores:
     screen_in_view: MeanStd | None = None  # Noisy-TV evaluations only
     action_fractions: dict[str, float] | None = None
     prob_improvement: dict[str, Improvement] | None = None  # over each baseline present
+    navigation: dict[str, TaskScores] | None = None  # a goal task's success and SPL
 
     def improvement(self, baseline: str) -> Improvement | None:
         return (self.prob_improvement or {}).get(baseline)
@@ -63,9 +81,11 @@ class ExtraScores(Scores):
 
 @dataclass(frozen=True, kw_only=True)
 class HeldOutCurve:
-    """Clean test-split IQM at each kept checkpoint (a learned method), or one flat value (a reference agent)."""
+    """Clean test-split IQM at each kept checkpoint (a learned method), or one flat value (a reference agent), of
+    coverage or, on a goal task, of success."""
 
     flat: bool | None = None
+    score: str | None = None  # what it plots: coverage (None in older summaries) or, on a goal task, success
     updates: list[int] | None = None
     steps: list[int] | None = None
     iqm: float | list[float]

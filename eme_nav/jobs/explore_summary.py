@@ -6,15 +6,16 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-from eme_nav.agents import AGENTS
 from eme_nav.bonus.registry import default_coef
 from eme_nav.jobs.explore_config import ExploreBenchConfig, curve_path, extra_path, job_dir, scene_name
 from eme_nav.jobs.explore_results import (
     EVALUATIONS,
+    NAVIGATION_SCORES,
     BenchmarkSummary,
     CurvePoint,
     ExtraScores,
@@ -24,6 +25,7 @@ from eme_nav.jobs.explore_results import (
     MethodSummary,
     Scores,
     Statistics,
+    TaskScores,
     TrainingCurve,
 )
 from eme_nav.statistics import (
@@ -40,6 +42,11 @@ from eme_nav.training.results import EvalResult, MeanStd
 from eme_nav.training.run_folder import read_metrics
 
 BASELINES = ("random", "eme")  # every method's probability of improvement is reported over these
+GOAL_BASELINES = ("none", "random", "eme")  # on a goal task also over PPO alone, which has the task's reward
+
+
+def baselines(task: str) -> tuple[str, ...]:
+    return BASELINES if task == "explore" else GOAL_BASELINES
 
 
 def _house(scene: str) -> str:
@@ -47,10 +54,19 @@ def _house(scene: str) -> str:
     return Path(scene).parent.name
 
 
-def _score_matrix(evals: list[EvalResult] | list[CurvePoint], houses: list[str]) -> np.ndarray:
-    """(seeds, houses): each seed's mean coverage over its episodes on each house."""
-    by_house = [{_house(k): v.coverage.mean for k, v in e.per_scene.items()} for e in evals]
+def _score_matrix(evals: list[EvalResult] | list[CurvePoint], houses: list[str], score: str = "coverage") -> np.ndarray:
+    """(seeds, houses): each seed's mean coverage (or goal-task ``score``) over its episodes on each house."""
+    by_house = [{_house(k): _score(v, score) for k, v in e.per_scene.items()} for e in evals]
     return np.array([[scores[h] for h in houses] for scores in by_house], float)
+
+
+def _score(result, score: str) -> float:
+    """A scene's (or the overall) mean coverage, or a goal task's mean success or SPL."""
+    if score == "coverage":
+        return result.coverage.mean
+    if result.navigation is None:
+        raise ValueError(f"no {score} to score: an evaluation of the exploration task")
+    return getattr(result.navigation, score).mean
 
 
 def _houses(result: EvalResult) -> list[str]:
@@ -79,6 +95,20 @@ def _scores_row(evals: list[EvalResult], houses: list[str]) -> dict:
         action_fractions={a: round(float(np.mean([mx[a] for mx in mixes if mx])), 4) for a in mixes[0] or {}}
         if all(mixes)
         else None,
+        navigation={name: _task_scores(evals, houses, name) for name in NAVIGATION_SCORES}
+        if evals[0].overall.navigation is not None
+        else None,
+    )
+
+
+def _task_scores(evals: list[EvalResult], houses: list[str], score: str) -> TaskScores:
+    """A goal-task score's statistics over the (seeds x houses) matrix, as coverage's (probabilities added later)."""
+    scores = _score_matrix(evals, houses, score)
+    return TaskScores(
+        mean=MeanStd.of([_score(e.overall, score) for e in evals]),
+        iqm=_interval(scores),
+        mean_ci=_interval(scores, mean).ci,
+        scores=scores.tolist(),
     )
 
 
@@ -91,14 +121,24 @@ def summarize(config: ExploreBenchConfig, out: Path) -> BenchmarkSummary:
     houses = _houses(EvalResult.read(job_dir(out, config.methods[0], 0) / "eval_clean.json"))
     matrices: dict[tuple[str, str], np.ndarray] = {}
     rows = {m: _method_row(config, out, m, houses, sps, matrices) for m in config.methods}
+    against = [b for b in baselines(config.task) if b in rows]
+    for m, row in rows.items():
+        for name in EVALUATIONS:
+            for score, s in (row[name]["navigation"] or {}).items():
+                matrices[m, f"{name} {score}"] = np.array(s.scores, float)
     methods = {}
     for m, row in rows.items():
         for name in EVALUATIONS:
+            navigation = row[name].pop("navigation")  # each score's P(improvement) over the baselines' same score
             row[name] = Scores(
                 **row[name],
-                prob_improvement={
-                    b: _improvement(matrices[m, name], matrices[b, name]) for b in BASELINES if b in rows and b != m
-                },
+                prob_improvement=_improvements(matrices, m, name, against),
+                navigation={
+                    s: replace(v, prob_improvement=_improvements(matrices, m, f"{name} {s}", against))
+                    for s, v in navigation.items()
+                }
+                if navigation
+                else None,
             )
         methods[m] = MethodSummary(**row)
     return BenchmarkSummary(
@@ -122,7 +162,8 @@ def _method_row(
     """One method's :class:`MethodSummary` fields (its evaluations' without the probabilities of improvement,
     which need every method's score matrix: those go to ``matrices``)."""
     seeds = range(config.seeds)
-    row: dict = {"kind": "agent" if m in AGENTS else "learned", "seeds": config.seeds}
+    agent = m in config.agents
+    row: dict = {"kind": "agent" if agent else "learned", "seeds": config.seeds}
     for name in EVALUATIONS:
         evals = [EvalResult.read(job_dir(out, m, s) / f"eval_{name}.json") for s in seeds]
         row[name] = _scores_row(evals, houses)
@@ -136,13 +177,15 @@ def _method_row(
                 **_scores_row(evals, scene_houses), path=str(scene), houses=scene_houses
             )
     if config.eval_points:
-        clean = row["clean"]["iqm"]
+        score = curve_score(config.task)
+        navigation = row["clean"]["navigation"]
+        clean = row["clean"]["iqm"] if navigation is None else navigation[score].iqm
         row["heldout_curve"] = (
-            HeldOutCurve(flat=True, iqm=clean.value, ci=clean.ci)
-            if m in AGENTS
+            HeldOutCurve(flat=True, score=_named(score), iqm=clean.value, ci=clean.ci)
+            if agent
             else _heldout_curve(config, out, m, houses)
         )
-    if m not in AGENTS:
+    if not agent:
         runs = [_load(job_dir(out, m, s) / "train.json") for s in seeds]
         row["coef"] = default_coef(m) if not runs else runs[0]["coef"]
         row["run_sps"] = MeanStd.of([r["sps"] for r in runs])
@@ -155,8 +198,25 @@ def _method_row(
     return row
 
 
+def curve_score(task: str) -> str:
+    """What the held-out curve follows: coverage when exploring, success on a goal task."""
+    return "coverage" if task == "explore" else "success"
+
+
+def _named(score: str) -> str | None:
+    """A held-out curve's ``score`` as summaries keep it: left out for coverage, as before there were others."""
+    return None if score == "coverage" else score
+
+
 def _load(path: Path) -> dict:
     return json.loads(path.read_text())
+
+
+def _improvements(
+    matrices: dict[tuple[str, str], np.ndarray], method: str, key: str, baselines: list[str]
+) -> dict[str, Improvement]:
+    """``method``'s P(improvement) over each other baseline on the score matrices under ``key``."""
+    return {b: _improvement(matrices[method, key], matrices[b, key]) for b in baselines if b != method}
 
 
 def _improvement(x: np.ndarray, y: np.ndarray) -> Improvement:
@@ -165,11 +225,14 @@ def _improvement(x: np.ndarray, y: np.ndarray) -> Improvement:
 
 
 def _heldout_curve(config: ExploreBenchConfig, out: Path, method: str, houses: list[str]) -> HeldOutCurve:
-    """Clean test-split coverage of the kept checkpoints: IQM and interval over (seeds x houses) per point."""
+    """Clean test-split coverage (a goal task's success) of the kept checkpoints: IQM and interval over
+    (seeds x houses) per point."""
     updates = config.train_config(method, 0).run.keep_checkpoints
     points = [[CurvePoint.read(curve_path(job_dir(out, method, s), u)) for s in range(config.seeds)] for u in updates]
-    estimates = [_interval(_score_matrix(p, houses)) for p in points]
+    score = curve_score(config.task)
+    estimates = [_interval(_score_matrix(p, houses, score)) for p in points]
     return HeldOutCurve(
+        score=_named(score),
         updates=list(updates),
         steps=[p[0].global_step for p in points],
         iqm=[e.value for e in estimates],

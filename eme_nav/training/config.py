@@ -68,6 +68,13 @@ class EnvSettings:
         choices=_tasks,
         help="explore, or a goal task: pointgoal (a position) or objectgoal (a category) with STOP (docs/tasks.md)",
     )
+    min_geodesic: float = setting(
+        1.0,
+        flag="--min-geodesic",
+        metavar="M",
+        help="a goal task's difficulty: the start's geodesic distance to the goal is at least M metres (habitat: 1)",
+    )
+    max_geodesic: float = setting(30.0, flag="--max-geodesic", metavar="M", help="and at most M metres (habitat: 30)")
     reward: str = setting(
         "none",
         flag="--reward",
@@ -202,6 +209,10 @@ class TrainConfig:
             from eme_nav.env.tasks import TaskConfig, check_reward
 
             check_reward(TaskConfig(env.task), env.reward)
+        if env.task != "explore":
+            from eme_nav.sim.navigation import EpisodeRules
+
+            EpisodeRules(env.min_geodesic, env.max_geodesic)  # an empty range fails here, before any scene loads
         if run.overlap and self.distributed.ranks > 1:
             raise ConfigError(
                 "is for one process: under torchrun each rank's rollout must end with the others' for DD-PPO's "
@@ -244,6 +255,7 @@ class TrainConfig:
         from eme_nav.env.core import EnvConfig
         from eme_nav.env.tasks import TaskConfig
         from eme_nav.render.camera import CameraConfig
+        from eme_nav.sim.navigation import EpisodeRules
         from eme_nav.sim.simulator import SimConfig
 
         camera = CameraConfig(width=self.env.resolution, height=self.env.resolution)
@@ -252,7 +264,7 @@ class TrainConfig:
             episode_steps=self.env.episode_steps,
             semantic=self.env.semantic,
             reward=self.env.reward,
-            task=TaskConfig(self.env.task),
+            task=TaskConfig(self.env.task, episodes=EpisodeRules(self.env.min_geodesic, self.env.max_geodesic)),
         )
 
     def to_json(self) -> dict:
@@ -355,6 +367,12 @@ class EvalSettings:
         help="evaluate from a habitat-lab PointNav/ObjectNav episode file's starts (every episode on the scenes; "
         "--episodes is then unused)",
     )
+    first_episodes: int | None = setting(
+        None,
+        flag="--first-episodes",
+        metavar="N",
+        help="with --episodes-file: only each scene's first N episodes, in the file's order (default: every one)",
+    )
     task: str = setting(
         "explore",
         flag="--task",
@@ -372,6 +390,10 @@ class EvalSettings:
     def __post_init__(self) -> None:
         if self.episodes < 1:
             raise ConfigError(f"must be >= 1, got {self.episodes}", field="episodes")
+        if self.first_episodes is not None and (self.first_episodes < 1 or self.episodes_file is None):
+            raise ConfigError(
+                f"takes an --episodes-file and a count >= 1, got {self.first_episodes}", field="first_episodes"
+            )
         if self.episode_steps < 1:  # in the words of the env's own check
             raise ConfigError(
                 f"(the episode length) must be an integer >= 1, got {self.episode_steps!r}", field="episode_steps"

@@ -181,17 +181,30 @@ def evaluate(
     (``coverage/``).
 
     ``settings.episodes_file`` (habitat's episodes, :func:`eme_nav.scene.episodes.read_episodes`)
-    replaces the sampled starts: every start on one of the scenes is an episode
-    (``settings.episodes`` is then unused; scenes without any are listed under
+    replaces the sampled starts: every start on one of the scenes is an episode, or each scene's first
+    ``settings.first_episodes`` (``settings.episodes`` is then unused; scenes without any are listed under
     ``scenes_without_episodes``); a start off the navigable map is listed under
     ``unnavigable_starts``, not moved.
     """
     if sheet_every < 1:
         raise ConfigError(f"sheet_every must be >= 1, got {sheet_every}")
     starts = read_episodes(settings.episodes_file) if settings.episodes_file else None  # before any scene loads
+    if starts is not None and settings.first_episodes is not None:
+        starts = first_per_scene(starts, settings.first_episodes)
     threads = agent.hardware.rollout_threads if isinstance(agent, PolicyAgent) else 1
     with torch_threads(threads):  # the policy acts between ray casts, as in a training rollout
         return _evaluate(agent, settings, env_config, out, progress, observer, sheet_every, starts)
+
+
+def first_per_scene(episodes: list[NavEpisode], n: int) -> list[NavEpisode]:
+    """Each scene's first ``n`` episodes, in the file's order."""
+    seen: dict[str, int] = {}
+    kept = []
+    for e in episodes:
+        seen[e.scene] = seen.get(e.scene, 0) + 1
+        if seen[e.scene] <= n:
+            kept.append(e)
+    return kept
 
 
 def _scene_env(

@@ -65,7 +65,8 @@ class Rollout:
         generator: torch.Generator,
         stop: Callable[[int], bool] | None = None,
     ):
-        """Fill ``storage`` with one rollout; returns (finished episodes' (coverage, m²), last info, V(last obs)).
+        """Fill ``storage`` with one rollout; returns (finished episodes' (coverage, m², success, SPL), last info,
+        V(last obs)); success and SPL are NaN on exploration.
 
         ``storage.next_x[t]`` is the true next observation: at an episode end, the vector env's
         ``final_obs``; truncated episodes also get ``storage.bootstrap[t] = V(final obs)``.
@@ -73,7 +74,7 @@ class Rollout:
         ``storage.steps`` says how many steps it holds, and the next rollout goes on from there.
         """
         storage.bootstrap.zero_()
-        finished: list[tuple[float, float]] = []
+        finished: list[tuple[float, float, float, float]] = []
         info: dict = {}
         clock = time.perf_counter
         storage.steps = storage.num_steps
@@ -113,7 +114,10 @@ class Rollout:
                                              torch.zeros(len(cut), dtype=torch.bool), ended)  # fmt: skip
                     storage.bootstrap[t, cut] = v_end.float().cpu()
                 final = info["final_info"]
-                finished += [(float(final["coverage"][i]), float(final["explored_m2"][i])) for i in done]
+                nan = np.full(len(next_obs["pose"]), np.nan)
+                success, spl = final.get("success", nan), final.get("spl", nan)
+                finished += [(float(final["coverage"][i]), float(final["explored_m2"][i]), float(success[i]),
+                              float(spl[i])) for i in done]  # fmt: skip
             self.episode_start = torch.as_tensor(terminated | truncated)
             self.time_policy += (acted - start) + (clock() - stepped)
             if stop is not None and t + 1 < storage.num_steps and stop(t + 1):

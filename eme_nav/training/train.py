@@ -89,14 +89,42 @@ def build_policy(config: TrainConfig, num_actions: int) -> ActorCritic:
 
 
 def turn_vs_forward(bonus: torch.Tensor, actions: torch.Tensor) -> float:
-    """The mean raw bonus of turns over that of forward moves (nan when either is missing): what a
-    bonus pays for spinning on the spot against walking."""
+    """The mean raw bonus of turns over that of all forward attempts pooled (nan when either is missing), as
+    runs have logged it from the start; :func:`bonus_by_move` splits the forward attempts by outcome."""
     b, a = bonus.reshape(-1).float().cpu(), actions.reshape(-1).cpu()
     turn = (a == ACTIONS["turn_left"]) | (a == ACTIONS["turn_right"])
     forward = a == ACTIONS["move_forward"]
     if not turn.any() or not forward.any() or b[forward].mean() == 0:
         return float("nan")
     return (b[turn].mean() / b[forward].mean()).item()
+
+
+MOVES = ("turn", "forward_free", "forward_partial", "forward_blocked")
+
+
+def move_kinds(actions: torch.Tensor, poses: torch.Tensor, next_poses: torch.Tensor, step: float) -> dict:
+    """Each transition's kind (boolean masks, flattened): a turn, or a forward attempt that moved the full
+    ``step``, part of it (shortened or slid along a wall), or nothing (blocked); read from the poses."""
+    a = actions.reshape(-1).cpu()
+    moved = (next_poses[..., :2] - poses[..., :2]).reshape(-1, 2).norm(dim=1)
+    forward = a == ACTIONS["move_forward"]
+    return {
+        "turn": (a == ACTIONS["turn_left"]) | (a == ACTIONS["turn_right"]),
+        "forward_free": forward & (moved >= 0.99 * step),
+        "forward_partial": forward & (moved > 0.01 * step) & (moved < 0.99 * step),
+        "forward_blocked": forward & (moved <= 0.01 * step),
+    }
+
+
+def bonus_by_move(bonus: torch.Tensor, kinds: dict) -> dict[str, float]:
+    """The mean raw bonus of each kind of move (nan where there is none), and the share of forward attempts
+    that moved the full step: what a bonus pays for spinning against walking, with a blocked step (which
+    pays nothing to a novelty bonus) kept apart from a free one."""
+    b = bonus.reshape(-1).float().cpu()
+    out = {f"bonus_{k}": round(b[m].mean().item(), 6) if m.any() else math.nan for k, m in kinds.items()}
+    forward = int(sum(kinds[k].sum() for k in MOVES[1:]))
+    out["forward_free_share"] = round(int(kinds["forward_free"].sum()) / forward, 4) if forward else math.nan
+    return out
 
 
 def synchronize(device: torch.device) -> None:
@@ -498,16 +526,21 @@ def _learn(
             "threads": {"torch_threads": ppo_threads, "torch_threads_bonus_update": bonus_threads}}  # fmt: skip
 
 
-def _episode_stats(finished: list[tuple[float, float]]) -> dict:
-    if not finished:
-        return {"episode_coverage": float("nan"), "episode_coverage_std": float("nan"),
-                "episode_explored_m2": float("nan")}  # fmt: skip
-    coverage = [c for c, _ in finished]
-    return {
-        "episode_coverage": round(float(np.mean(coverage)), 4),
-        "episode_coverage_std": round(float(np.std(coverage)), 4),
-        "episode_explored_m2": round(float(np.mean([m for _, m in finished])), 3),
+def _episode_stats(finished: list[tuple[float, float, float, float]], goal_task: bool) -> dict:
+    """The finished episodes' mean coverage (± std) and m², and on a goal task their success rate and SPL."""
+    columns = np.array(finished, float).reshape(-1, 4)  # coverage, m², success, SPL
+
+    def mean(column: int, digits: int = 4) -> float:
+        return round(float(columns[:, column].mean()), digits) if len(columns) else float("nan")
+
+    stats = {
+        "episode_coverage": mean(0),
+        "episode_coverage_std": round(float(columns[:, 0].std()), 4) if len(columns) else float("nan"),
+        "episode_explored_m2": mean(1, 3),
     }
+    if goal_task:
+        stats.update(episode_success=mean(2), episode_spl=mean(3))
+    return stats
 
 
 def _metrics_row(
@@ -530,11 +563,17 @@ def _metrics_row(
         "sps": round(sps, 1),
         **{k: round(v, 6) for k, v in learned["stats"].items()},
         "episodes": len(finished),
-        **_episode_stats(finished),
+        **_episode_stats(finished, config.env.task != "explore"),
         "coverage_now": round(float(np.mean([rank["coverage_now"] for rank in seen])), 4),
         "extrinsic_reward_mean": round(filled.rewards.mean().item(), 6),  # 0 in reward-free runs
         "bonus_raw_mean": round(float(np.mean([rank["bonus_raw_mean"] for rank in seen])), 6),
         "bonus_turn_vs_forward": round(turn_vs_forward(learned["raw_bonus"], learned["actions"]), 4),
+        **bonus_by_move(
+            learned["raw_bonus"],
+            move_kinds(
+                learned["actions"], filled.poses, filled.next_poses, config.env_config().sim.actions.forward_step
+            ),
+        ),  # fmt: skip
         "bonus_reward_mean": round(learned["reward_bonus"].mean().item(), 6),
         **{f"bonus_{k}": round(v, 6) for k, v in learned["bonus_stats"].items()},
         "time_rollout_s": round(times["rollout_s"], 3),
