@@ -153,6 +153,31 @@ def test_episodes_follow_habitats_rules_and_repeat_with_the_seed():
     assert island_radius(nav, episodes[0].start) == pytest.approx(np.hypot(3 - R, 1.5 - R), abs=2 * CELL)
 
 
+def test_a_near_field_is_the_field_out_to_its_limit_and_an_episode_completes_it_beyond():
+    """A drawn goal's search stops at the range's end (exact within it); an episode whose agent walks beyond
+    it takes the whole field then, with the distances the whole field gives."""
+    from eme_nav.env.tasks import GoalState
+
+    nav = _l_room()
+    geo = Geodesics(nav)
+    goal = _centre(nav, (0.5, 5.5))
+    near, full = geo.near_point(goal, 3.0), geo.to_point(goal)
+    inside = np.isfinite(near.distance)
+    np.testing.assert_array_equal(near.distance[inside], full.distance[inside])
+    assert inside.any() and np.all(full.distance[inside] <= 3.0) and np.all(full.distance[~inside & np.isfinite(
+        full.distance)] > 3.0)  # fmt: skip
+
+    class World:
+        navmap = nav
+
+    far = _centre(nav, (5.5, 0.5))
+    state = GoalState(near, goal, None, 2.0, 2.0, 2.0, complete=lambda: full)
+    assert state.distance_at(World, _centre(nav, (0.5, 4.0))) == full.distance_at(nav, _centre(nav, (0.5, 4.0)))
+    assert state.complete is not None  # within the near field: no second search
+    assert state.distance_at(World, far) == full.distance_at(nav, far) > 9.0 and state.complete is None
+    assert state.full_field() is full
+
+
 def test_a_distance_range_the_map_cannot_hold_is_a_clear_error():
     from eme_nav.sim.navigation import EpisodeRules, sample_pointgoal_episode
 

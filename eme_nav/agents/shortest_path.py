@@ -57,7 +57,7 @@ class ShortestPathAgent:
         nav = self._env.core.sim.worlds[agent.world].navmap
         w = nav.shape[1]
         rc = nav.world_to_cell(agent.state.position)
-        nxt = goal.field.next_cell.ravel()
+        nxt = goal.full_field().next_cell.ravel()
         cells, flat, length = [], int(rc[0] * w + rc[1]), 0.0
         while length <= self.lookahead:
             step = int(nxt[flat])

@@ -20,7 +20,9 @@ STOP needed: that is its success), -50 on timeout.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 
@@ -98,6 +100,21 @@ class GoalState:
     path_length: float = 0.0
     stopped: bool = False
     success: bool = False
+    # while ``field`` reaches only so far from the goal (a drawn PointGoal's, exact out to the episode rules'
+    # range): what makes the whole field, on the first step beyond it or the first need of its next cells
+    complete: Callable[[], GoalField] | None = None
+
+    def full_field(self) -> GoalField:
+        """The goal's field over the whole storey (every distance and next cell)."""
+        if self.complete is not None:
+            self.field, self.complete = self.complete(), None
+        return self.field
+
+    def distance_at(self, world: World, position: np.ndarray) -> float:
+        d = self.field.distance_at(world.navmap, position)
+        if not math.isfinite(d) and self.complete is not None:  # beyond the near field
+            d = self.full_field().distance_at(world.navmap, position)
+        return d
 
     def metrics(self) -> dict[str, float | bool]:
         """Habitat's measurements of the episode so far (success and SPL count once it has ended)."""
@@ -127,12 +144,16 @@ def draw_episode(world: World, task: TaskConfig, rng: np.random.Generator, optio
         if "object_category" in options:
             raise ConfigError("reset option object_category is for the objectgoal task; pointgoal takes goal")
         goal = _optional_point(options.get("goal"), "goal")
+        near = None
         if goal is None:
-            start, yaw, goal = _point_episode(world, task.episodes, rng, position)
+            start, yaw, goal, near = _point_episode(world, task.episodes, rng, position)
         else:
             start, yaw = position if position is not None else _start_for(world, goal, task.episodes, rng), None
-        field = _field_of_point(world, goal)
-        return EpisodeDraw(start, options.get("yaw", yaw), _state(world, field, start, goal=goal))
+        if near is None:
+            return EpisodeDraw(start, options.get("yaw", yaw), _state(world, _field_of_point(world, goal), start, goal))
+        state = _state(world, near, start, goal=goal)  # the drawn goal's field out to the range: no second search
+        state.complete = partial(_field_of_point, world, goal)
+        return EpisodeDraw(start, options.get("yaw", yaw), state)
     if "goal" in options:
         raise ConfigError("reset option goal is for the pointgoal task; objectgoal takes object_category")
     category = options.get("object_category")
@@ -212,16 +233,17 @@ def _field_of_point(world: World, goal: np.ndarray) -> GoalField:
 
 def _point_episode(
     world: World, rules: EpisodeRules, rng: np.random.Generator, start: np.ndarray | None
-) -> tuple[np.ndarray, float | None, np.ndarray]:
-    """Habitat's draw, or with a given start a goal at a distance in the rules' range from it."""
+) -> tuple[np.ndarray, float | None, np.ndarray, GoalField | None]:
+    """Habitat's draw (with the goal's field out to the range), or with a given start a goal at a distance in
+    the rules' range from it."""
     if start is None:
         e = sample_pointgoal_episode(world.navmap, world.geodesics, rng, rules)
-        return e.start, e.yaw_deg, e.goal
+        return e.start, e.yaw_deg, e.goal, e.near
     from_start = _field_of_point(world, start)  # distances are symmetric: the start's field ranks the goals
     for _ in range(rules.max_draws):
         goal = world.navmap.sample_navigable_point(rng, storey=from_start.storey)
         if rules.min_geodesic <= from_start.distance_at(world.navmap, goal) <= rules.max_geodesic:
-            return start, None, goal
+            return start, None, goal, None
     raise NavigationError(
         f"no goal at a geodesic distance in [{rules.min_geodesic}, {rules.max_geodesic}] m from the start "
         f"{np.round(start, 3).tolist()} in {world.scene.path}: lower the distance range"
@@ -267,7 +289,7 @@ def advance(state: GoalState, world: World, previous: np.ndarray, position: np.n
     """The state after a step from ``previous`` to ``position`` (STOP called when ``stopped``); whether the
     episode has ended (STOP, or under ``eme-script`` coming within its radius, which is then its success)."""
     state.previous = state.distance
-    d = state.field.distance_at(world.navmap, position)
+    d = state.distance_at(world, position)
     state.distance = d if math.isfinite(d) else state.distance  # never off its floor; kept if it were
     state.path_length += float(np.linalg.norm(position - previous))
     state.stopped = stopped

@@ -110,6 +110,8 @@ class NavMap:
     shape: tuple[int, int]
     storeys: list[Storey]
     _snap_index: dict[int, np.ndarray] = field(default_factory=dict, repr=False, compare=False)
+    # each storey's largest component, as flat cell indices and its area: what sampling draws from, found once
+    _largest: dict[int, np.ndarray] = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def navigable_area_m2(self) -> float:
@@ -160,15 +162,23 @@ class NavMap:
         near = self._snap_index[s.index][:, rc[0], rc[1]]
         return self._point(s, near)
 
+    def _largest_cells(self, storey: int) -> np.ndarray:
+        if storey not in self._largest:
+            self._largest[storey] = np.flatnonzero(self.storeys[storey].component.ravel() == 0)
+        return self._largest[storey]
+
+    def _largest_areas(self) -> np.ndarray:
+        return np.array([self._largest_cells(k).size * s.cell_size**2 for k, s in enumerate(self.storeys)], np.float64)
+
     def sample_navigable_point(self, rng: np.random.Generator, storey: int | None = None) -> np.ndarray:
         """A uniform cell centre of a storey's largest component (storey drawn by that area when None)."""
         if storey is None:
-            weights = np.array([s.largest_component_area_m2 for s in self.storeys])
+            weights = self._largest_areas()
             storey = int(rng.choice(len(self.storeys), p=weights / weights.sum()))
         if not 0 <= storey < len(self.storeys):
             raise NavigationError(f"storey {storey} does not exist; this map has storeys 0..{len(self.storeys) - 1}")
         s = self.storeys[storey]
-        cells = np.flatnonzero(s.component.ravel() == 0)
+        cells = self._largest_cells(storey)
         if cells.size == 0:
             raise NavigationError(f"storey {storey} has no navigable cell to sample")
         flat = int(cells[rng.integers(cells.size)])

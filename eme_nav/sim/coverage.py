@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -99,6 +100,7 @@ class GridFrame:
         return row, col
 
 
+@lru_cache(maxsize=8)
 def _ray_table(radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Cells crossed by rays over the full circle from a cell centre, radius in cells.
 
@@ -106,7 +108,7 @@ def _ray_table(radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     corners), so a diagonal wall does not leak. Ray k points at angle 2*pi*k/n; n is chosen
     so neighbouring rays are < 1 cell apart at the radius, hence every cell in range is
     crossed by some ray. A cell is kept while its centre lies within the radius. Returns
-    (d_row, d_col, valid), each (n, L).
+    (d_row, d_col, valid), each (n, L), read-only: one table per radius serves every episode.
     """
     n = int(math.ceil(2 * math.pi * radius / 0.9)) + 1
     theta = 2 * math.pi * np.arange(n) / n
@@ -126,7 +128,10 @@ def _ray_table(radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     same[:, 1:] = (d_col[:, 1:] == d_col[:, :-1]) & (d_row[:, 1:] == d_row[:, :-1])
     valid &= ~same
     valid[:, 0] = True
-    return d_row.astype(np.int32), d_col.astype(np.int32), valid
+    table = d_row.astype(np.int32), d_col.astype(np.int32), valid
+    for a in table:  # shared by every episode's coverage (built once per radius)
+        a.flags.writeable = False
+    return table
 
 
 @njit(cache=True)

@@ -130,8 +130,9 @@ class Geodesics:
             return self._fields[key]
         h, w = self.navmap.shape
         sources = cells[:, 0] * w + cells[:, 1]
-        # from the goals outwards; on an undirected graph a cell's predecessor is its next cell towards them
-        dist, pred, _ = dijkstra(self.graph(storey), directed=False, indices=sources, min_only=True,
+        # from the goals outwards; the graph holds both directions of every move (directed: no symmetrising copy
+        # per search), so a cell's predecessor is its next cell towards them
+        dist, pred, _ = dijkstra(self.graph(storey), directed=True, indices=sources, min_only=True,
                               return_predecessors=True)  # fmt: skip
         pred = np.where(pred < 0, -1, pred).astype(np.int64)
         field = GoalField(storey, cells, dist.reshape(h, w), pred.reshape(h, w))
@@ -144,6 +145,15 @@ class Geodesics:
         """The field of a point goal: a navigable position (a NavigationError says why it is not)."""
         storey, rc = self.navmap.locate(goal)
         return self.to_cells(storey, rc[None])
+
+    def near_point(self, goal: np.ndarray, limit: float) -> GoalField:
+        """The field of a point goal out to ``limit`` metres only (inf beyond, no next cells): exact within
+        it, and a search of the cells within ``limit`` rather than the storey, for checking candidate
+        starts against a distance range; not cached."""
+        storey, rc = self.navmap.locate(goal)
+        h, w = self.navmap.shape
+        dist = dijkstra(self.graph(storey), directed=True, indices=int(rc[0] * w + rc[1]), limit=limit)
+        return GoalField(storey, rc[None], dist.reshape(h, w), np.empty((0, 0), np.int64))
 
     def distance(self, a: np.ndarray, b: np.ndarray) -> float:
         """Shortest-path metres between two navigable positions; inf where no path leads."""

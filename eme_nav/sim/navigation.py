@@ -14,7 +14,7 @@ replaces success by the share of the start's distance to the goal the agent clos
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -65,6 +65,7 @@ class PointGoalEpisode:
     goal: np.ndarray
     geodesic_distance: float
     euclidean_distance: float
+    near: GoalField | None = field(default=None, repr=False, compare=False)  # the goal's field out to the range
 
 
 def straight_line_keep_probability(ratio: float) -> float:
@@ -100,13 +101,16 @@ def sample_pointgoal_episode(
         goal = navmap.sample_navigable_point(rng)
         if radius(goal) < rules.min_island_radius:
             continue
-        field = geodesics.to_point(goal)
+        near: GoalField | None = None  # searched out to the range's end, once a start could be in it
         for _ in range(rules.retries_per_goal):
             start = navmap.sample_navigable_point(rng)
-            kept = _compatible(navmap, field, start, goal, rng, rules)
+            if float(np.linalg.norm((start - goal)[:2])) > rules.max_geodesic + 1e-6:
+                continue  # no path on the floor is shorter than the straight line: out of range, no search
+            near = near or geodesics.near_point(goal, rules.max_geodesic)
+            kept = _compatible(navmap, near, start, goal, rng, rules)
             if kept is not None and radius(start) >= rules.min_island_radius:
                 yaw = float(rng.uniform(0.0, 360.0))
-                return PointGoalEpisode(start, yaw, goal, kept, float(np.linalg.norm(start - goal)))
+                return PointGoalEpisode(start, yaw, goal, kept, float(np.linalg.norm(start - goal)), near)
     raise NavigationError(
         f"no PointNav episode found in {rules.max_draws} goals x {rules.retries_per_goal} starts with a geodesic "
         f"distance in [{rules.min_geodesic}, {rules.max_geodesic}] m on an island of radius >= "

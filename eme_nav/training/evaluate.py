@@ -423,7 +423,7 @@ def _write_scene_figures(out: Path, scene: Path, env: ExploreVectorEnv, run: _Sc
         marks: dict = {}
         if goal is not None:
             outcome = _outcome(run.info, i)
-            shortest = nav.cell_to_world(goal.field.path(nav, a.start))
+            shortest = nav.cell_to_world(goal.full_field().path(nav, a.start))
             target = goal.goal[None] if goal.goal is not None else nav.cell_to_world(goal.field.goal_cells)
             label = "goal" if goal.goal is not None else f"goal: {goal.category} in view"
             marks = dict(goal=target, goal_label=label, shortest=shortest, outcome=outcome)
