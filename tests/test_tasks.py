@@ -69,6 +69,7 @@ def test_the_sparse_and_the_eme_script_rewards(two_rooms):
     env.reset(seed=0, options={"position": LEFT, "yaw": 0.0, "goal": RIGHT})
     assert [env.step(a)[1] for a in (0, 1, 2)] == [0.0, 0.0, 0.0]
     env = ExploreEnv(two_rooms, pointgoal(reward="eme-script", episode_steps=3))
+    assert env.action_space.n == 3  # the script steps habitat-sim, which has no STOP: it cannot end early
     env.reset(seed=0, options={"position": LEFT, "yaw": 0.0, "goal": (LEFT[0] + 0.6, LEFT[1], 0.0)})
     _, reward, terminated, _, info = env.step(0)  # 0.35 m from the goal: within the script's 0.5 m
     assert terminated and info["success"] and reward == pytest.approx(100 - info["distance_to_goal"])

@@ -43,7 +43,9 @@ class EnvConfig:
             or ``"none"``.
         coverage_reward_scale: multiplier of the coverage reward.
         task: the task; a goal task has the STOP action whatever ``sim.actions.allow_stop`` says (STOP
-            is how its episodes succeed).
+            is how its episodes succeed), except under the ``eme-script`` reward, which has none: the EME
+            authors' script steps habitat-sim itself, whose agent moves and turns (STOP is habitat-lab's), and
+            its episodes end on coming within its radius of the goal or at the step limit.
     """
 
     sim: SimConfig = field(default_factory=SimConfig)
@@ -59,8 +61,9 @@ class EnvConfig:
                 f"(the episode length) must be an integer >= 1, got {self.episode_steps!r}", "episode_steps"
             )
         check_reward(self.task, self.reward)
-        if self.task.goal and not self.sim.actions.allow_stop:
-            actions = replace(self.sim.actions, allow_stop=True)
+        stop = self.task.goal and self.reward != "eme-script" or (not self.task.goal and self.sim.actions.allow_stop)
+        if stop != self.sim.actions.allow_stop:
+            actions = replace(self.sim.actions, allow_stop=stop)
             object.__setattr__(self, "sim", replace(self.sim, actions=actions))
 
 
