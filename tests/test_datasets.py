@@ -588,7 +588,7 @@ def test_eval_from_habitat_starts(hm3d_root, tmp_path, capsys, monkeypatch):
         )
         == 0
     )
-    assert "1 of the 2 episode starts are on scenes outside 'hm3d:val' (XYZ): not run" in capsys.readouterr().out
+    assert "1 of the 2 episode starts are on scenes outside 'hm3d:val' (XYZ): not run" in capsys.readouterr().err
     assert json.loads((tmp_path / "out2" / "eval.json").read_text())["starts_on_other_scenes"] == {"XYZ": 1}
     path = _write_episodes(tmp_path / "off" / "val.json.gz", EPISODES[2:])
     assert (

@@ -170,7 +170,7 @@ def test_shipped_manifest_matches_files() -> None:
             total += len(data)
         assert total < 3_000_000
         assert h["triangles"] == len(read_ply(SCENES / h["files"]["semantic_ply"]["path"])[2])
-    on_disk = {p.relative_to(SCENES).as_posix() for p in SCENES.glob("*/*/*")}
+    on_disk = {p.relative_to(SCENES).as_posix() for split in counts for p in SCENES.glob(f"{split}/*/*")}
     assert on_disk == {f["path"] for h in houses for f in h["files"].values()}
 
 

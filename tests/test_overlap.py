@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
 import pytest
 import torch
 from test_train import HOUSE, ONE_THREAD, ROLLOUT, tiny
@@ -80,7 +81,7 @@ def test_with_the_policy_unchanged_an_overlapped_rollout_is_the_rollout_in_turn(
             rollouts.start_next(policy)
         rollouts.abandon()
     for turn, beside in zip(seen[False], seen[True]):
-        assert turn["finished"] == beside["finished"]
+        np.testing.assert_equal(turn["finished"], beside["finished"])  # NaN (no success on exploration) equal
         for k in turn:
             if k != "finished":
                 torch.testing.assert_close(beside[k], turn[k], rtol=0, atol=0, msg=k)
