@@ -107,3 +107,43 @@ def test_the_tasks_page_table_is_generated_from_its_results():
     assert block.strip() == navigation_block(), (
         "docs/tasks.md: put navigation_block() (tests/test_docs.py) between its markers"
     )
+
+
+def difficulty_block() -> str:
+    """The tasks page's calibration table: every stage of results/goal-difficulty (reward, geodesic range) with
+    PPO alone, random and the oracle's success and SPL on the stage's test episodes."""
+    from eme_nav.jobs.explore_results import BenchmarkSummary
+
+    rows = ["| reward | geodesic (m) | method | seeds x houses | success IQM [95% CI] | success mean [95% CI] "
+            "| SPL IQM [95% CI] |", "|---|---|---|---|---|---|---|"]  # fmt: skip
+    stages = sorted((ROOT / "results" / "goal-difficulty").glob("*/summary.json"), key=_stage_order)
+    for path in stages:
+        summary = BenchmarkSummary.read(path)
+        env = summary.settings().train.env
+        for m, r in summary.methods.items():
+            nav = r.clean.navigation or {}
+            success, spl = nav["success"], nav["spl"]
+            cells = [_cell(success.iqm.value, success.iqm.ci), _cell(success.mean.mean, success.mean_ci),
+                     _cell(spl.iqm.value, spl.iqm.ci)]  # fmt: skip
+            size = f"{r.seeds} x {len(summary.houses or [])}"
+            rows.append(f"| {env.reward} | {env.min_geodesic:g}-{env.max_geodesic:g} | {m} | {size} | "
+                        + " | ".join(cells) + " |")  # fmt: skip
+    return "\n".join(rows)
+
+
+def _stage_order(path: Path) -> tuple[str, float, float]:
+    reward, _, span = path.parent.name.partition("_")
+    lo, _, hi = span.removesuffix("m").partition("-")
+    return reward, float(hi), float(lo)
+
+
+def _cell(value: float, ci: list[float]) -> str:
+    return f"{value:.2f} [{ci[0]:.2f}, {ci[1]:.2f}]"
+
+
+def test_the_tasks_page_difficulty_table_is_generated_from_its_results():
+    page = (ROOT / "docs" / "tasks.md").read_text()
+    block = page.split("<!-- difficulty:start -->\n", 1)[1].split("<!-- difficulty:end -->", 1)[0]
+    assert block.strip() == difficulty_block(), (
+        "docs/tasks.md: put difficulty_block() (tests/test_docs.py) between its markers"
+    )

@@ -25,8 +25,10 @@ declare -A STAGES=(
     [dense_1-30m]="dense 1 30"
     [sparse_1-3m]="sparse 1 3"
     [sparse_3-6m]="sparse 3 6"
+    [eme-script_1-3m]="eme-script 1 3"
+    [eme-script_3-6m]="eme-script 3 6"
 )
-ORDER=(dense_1-3m dense_3-6m dense_1-30m sparse_1-3m sparse_3-6m)
+ORDER=(dense_1-3m dense_3-6m dense_1-30m sparse_1-3m sparse_3-6m eme-script_1-3m eme-script_3-6m)
 
 run_stage() {
     local stage=$1 reward lo hi
@@ -41,7 +43,7 @@ run_stage() {
                  --methods none,random,shortest-path --seeds "$SEEDS" --episodes 10 --test-episodes "$episodes"
                  --eval-points 0 --sps-rounds 0 --workers 2 --quiet --out "$WORK/$stage")
     "${bench[@]}" > /dev/null
-    cp "$WORK/$stage/summary.json" "$WORK/$stage/summary.md" "$out/"
+    for f in summary.json summary.md; do sed "s#$ROOT/##g" "$WORK/$stage/$f" > "$out/$f"; done  # relative paths
     {
         echo "code: $(git -C "$ROOT" rev-parse --short HEAD)"
         echo "finished: $(date -u +%Y-%m-%dT%H:%M:%SZ)"
