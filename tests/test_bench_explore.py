@@ -445,9 +445,10 @@ def test_a_goal_task_benchmark_scores_success_and_spl_over_ppo_alone(tiny, tmp_p
     goal = {"methods": ("none", "eme", "random", "shortest-path"), "seeds": 1, "eval_points": 1,
             "train.env.task": "pointgoal", "train.env.reward": "dense", "train.env.episode_steps": 300}  # fmt: skip
     with pytest.raises(ConfigError, match="no shipped pointgoal episode set for --test-scenes"):
-        replace_paths(tiny, goal)  # a folder of houses has no shipped set: it needs a file
+        run_benchmark(replace_paths(tiny, goal), tmp_path, progress=False)  # a folder of houses needs a file
     with pytest.raises(ConfigError, match="--test-episodes nope.json.gz: no such episode file"):
-        replace_paths(tiny, {**goal, "test_episodes": "nope.json.gz"})
+        run_benchmark(replace_paths(tiny, {**goal, "test_episodes": "nope.json.gz"}), tmp_path, progress=False)
+    assert not list(tmp_path.iterdir())  # refused before anything is written
     config = replace_paths(tiny, {**goal, "test_episodes": "pointnav:test"})  # it names the folder's houses too
     summary = _run(config, tmp_path)
     evaluated = _eval(tmp_path, "none", 0)

@@ -50,6 +50,7 @@ def run_benchmark(
 
     ``hardware`` is how the jobs compute (each run records it); with several workers each gets
     an equal share of the cores unless ``hardware.torch_threads`` says otherwise."""
+    config.check_test_episodes()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     _check_same_config(config, out / "benchmark.json")

@@ -97,7 +97,6 @@ class ExploreBenchConfig:
             )
         if self.test_episodes is not None and self.task == "explore":
             raise ConfigError("--test-episodes takes a goal task's episodes: add --task pointgoal or objectgoal")
-        self._check_test_episodes()
         if len(set(self.methods)) != len(self.methods) or not self.methods:
             raise ConfigError(f"--methods must name each method once, got {','.join(self.methods)}")
         if self.seeds < 1 or self.workers < 1 or self.episodes < 1 or self.sps_rounds < 0:
@@ -133,8 +132,8 @@ class ExploreBenchConfig:
             return None
         return self.test_episodes or f"{'pointnav' if self.task == 'pointgoal' else 'objectnav'}:{self.test_scenes}"
 
-    def _check_test_episodes(self) -> None:
-        """A goal task's evaluation episodes exist before any job starts."""
+    def check_test_episodes(self) -> None:
+        """A goal task's evaluation episodes exist (before any job starts; a saved benchmark reads without them)."""
         from eme_nav.scene.episodes import episodes_path
 
         file = self.test_episodes_file
