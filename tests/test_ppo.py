@@ -366,3 +366,26 @@ def test_the_preemption_floor_keeps_the_minibatch_count_of_a_full_rollout():
             assert count(floor - length) < count(cfg.num_steps)  # the floor is the fewest steps that keep it
     # a sequence length that does not divide the rollout: it is never cut
     assert minibatch_floor(PPOConfig(num_steps=20, sequence_length=16), 8, True) == 20
+
+
+def test_recurrent_replay_with_episode_starts_at_most_steps_equals_the_step_by_step_pass():
+    """A goal task's early STOPs start episodes nearly every step: the packed replay gives each step's
+    features and the final state the rollout's step-by-step pass gives, gradients included."""
+    torch.manual_seed(0)
+    policy = ActorCritic(EncoderConfig(hidden=16), 64, 64, 3, recurrent=True)
+    t, n = 12, 3
+    x = torch.rand(t, n, 4, 64, 64)
+    starts = torch.rand(t, n) < 0.4
+    starts[0, 0] = False  # the first env's first piece goes on from the given state
+    hidden = torch.randn(n, 16)
+    h, step_logits = hidden, []
+    for k in range(t):
+        logits, _, h = policy(x[k], h, starts[k])
+        step_logits.append(logits)
+    step_logits = torch.stack(step_logits).reshape(-1, 3)
+    (grad_steps,) = torch.autograd.grad(step_logits.square().sum(), policy.gru.weight_hh_l0)
+    replay, _, h_replay = policy(x.reshape(-1, 4, 64, 64), hidden, starts.reshape(-1))
+    (grad_replay,) = torch.autograd.grad(replay.square().sum(), policy.gru.weight_hh_l0)
+    assert starts[1:].any(0).all()  # every env starts an episode inside the stretch
+    assert torch.allclose(step_logits, replay, atol=1e-5) and torch.allclose(h, h_replay, atol=1e-5)
+    assert torch.allclose(grad_steps, grad_replay, atol=1e-4)

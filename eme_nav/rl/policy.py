@@ -6,6 +6,7 @@ with the CNN's before the GRU (or the heads)."""
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import nn
 from torch.distributions import Categorical
@@ -75,9 +76,12 @@ class ActorCritic(nn.Module):
         n = hidden.shape[0]
         z = z.view(-1, n, z.shape[-1])
         starts = episode_start.view(-1, n).cpu()
-        # one GRU call per stretch of steps with no episode start inside it (a step-by-step loop
-        # was 10x the CNN's own time over a 128-step rollout); the state is zeroed where one starts
         bounds = sorted({0, *torch.nonzero(starts.any(1)).flatten().tolist(), z.shape[0]})
+        if 4 * (len(bounds) - 2) > z.shape[0]:  # episodes start on most steps (a goal task's early STOPs)
+            return self._episodes_packed(z, hidden, starts)
+        # one GRU call per stretch of steps with no episode start inside it (a step-by-step loop was 10x the CNN's
+        # own time over a 128-step rollout; with few starts, faster than the packed call); the state is zeroed
+        # where one starts
         out = []
         h = hidden
         for a, b in zip(bounds[:-1], bounds[1:]):
@@ -86,6 +90,35 @@ class ActorCritic(nn.Module):
             h = h1[0]
             out.append(y)
         return torch.cat(out).reshape(-1, self.encoder_config.hidden), h
+
+    def _episodes_packed(
+        self, z: torch.Tensor, hidden: torch.Tensor, starts: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The GRU over ``z`` (T, N, F) as one packed call over every env's episode pieces: each piece starts from
+        ``hidden`` (its env's first piece, unless an episode starts there) or zeros. Splitting the whole batch at
+        every step where some env starts an episode would make a call per step."""
+        assert self.gru is not None  # only a recurrent policy packs its episodes
+        t, n = starts.shape
+        cut = starts.clone()
+        cut[0] = True
+        env_of, begin = (a.numpy() for a in torch.nonzero(cut.T, as_tuple=True))  # pieces, env by env
+        ends = np.append(begin[1:], t)
+        ends[np.append(env_of[1:] != env_of[:-1], True)] = t  # an env's last piece runs to the stretch's end
+        lengths = ends - begin
+        steps = np.arange(lengths.max())
+        rows = np.minimum(begin[None, :] + steps[:, None], t - 1)  # (L, P): padded past a piece's end
+        flat = torch.from_numpy(rows * n + env_of[None, :]).to(z.device)
+        padded = z.reshape(t * n, -1)[flat]  # (L, P, F)
+        first = torch.from_numpy(begin == 0).to(hidden.device) & ~starts[0][env_of].to(hidden.device)
+        h0 = hidden[torch.from_numpy(env_of).to(hidden.device)] * first.to(hidden.dtype).unsqueeze(-1)
+        packed = nn.utils.rnn.pack_padded_sequence(padded, torch.from_numpy(lengths), enforce_sorted=False)
+        y, h_last = self.gru(packed, h0.unsqueeze(0))
+        y, _ = nn.utils.rnn.pad_packed_sequence(y, total_length=int(lengths.max()))  # (L, P, h)
+        valid = torch.from_numpy(steps[:, None] < lengths[None, :]).to(z.device)
+        out = y.new_empty(t * n, y.shape[-1])
+        out[flat[valid]] = y[valid]
+        last = torch.from_numpy(np.flatnonzero(np.append(env_of[1:] != env_of[:-1], True))).to(hidden.device)
+        return out, h_last[0][last]
 
     def forward(self, x, hidden, episode_start, goal=None):
         f, hidden = self.features(x, hidden, episode_start, goal)
