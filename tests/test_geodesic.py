@@ -7,7 +7,7 @@ import pytest
 from meshes import box, room
 from test_navmap import CELL, R, build
 
-from eme_nav.errors import NavigationError
+from eme_nav.errors import ConfigError, NavigationError
 from eme_nav.scene.navmap import NavMap
 from eme_nav.sim.geodesic import Geodesics
 
@@ -151,6 +151,43 @@ def test_episodes_follow_habitats_rules_and_repeat_with_the_seed():
     np.testing.assert_array_equal(again.start, episodes[0].start)
     np.testing.assert_array_equal(again.goal, episodes[0].goal)
     assert island_radius(nav, episodes[0].start) == pytest.approx(np.hypot(3 - R, 1.5 - R), abs=2 * CELL)
+
+
+def test_a_goal_pool_draws_episodes_distributed_as_habitats_draw():
+    """Training draws goals from a pool reused for 16 attempts each: the episodes' geodesic distances, their
+    geodesic / Euclidean ratios and where their goals and starts lie are distributed as under habitat's
+    one-goal-per-episode draw, and every episode keeps the rules. A pooled sample's episodes share goals, so
+    each two-sample KS distance is held to the 1 % critical value for as many independent draws as it has
+    goals."""
+    from scipy.stats import ks_2samp
+
+    from eme_nav.sim.navigation import EpisodeRules, GoalPool, sample_pointgoal_episode
+
+    nav = _divided(door=True)
+    geo = Geodesics(nav)
+    rules = EpisodeRules(min_geodesic=1.0, max_geodesic=6.0, min_island_radius=1.0)
+    rng = np.random.default_rng(0)
+    habitat = [sample_pointgoal_episode(nav, geo, rng, rules) for _ in range(1500)]
+    pool = GoalPool(nav, geo, rules, size=8, reuse=16)
+    pooled = [pool.draw(rng) for _ in range(1500)]
+    goals = len({e.goal.tobytes() for e in pooled})
+    assert 1500 / 16 <= goals <= 1500 / 4  # goals are reused, and fresh ones keep coming
+    critical = 1.63 * np.sqrt(1 / len(habitat) + 1 / goals)
+
+    def features(episodes):
+        return {
+            "geodesic": [e.geodesic_distance for e in episodes],
+            "ratio": [e.geodesic_distance / e.euclidean_distance for e in episodes],
+            "goal x": [e.goal[0] for e in episodes],
+            "start y": [e.start[1] for e in episodes],
+        }
+
+    for (name, a), b in zip(features(habitat).items(), features(pooled).values()):
+        assert ks_2samp(a, b).statistic < critical, name
+    for e in pooled[:50]:
+        assert 1.0 <= e.geodesic_distance <= 6.0 and e.geodesic_distance == geo.distance(e.start, e.goal)
+    with pytest.raises(ConfigError, match="reuse >= 1"):
+        GoalPool(nav, geo, rules, reuse=0)
 
 
 def test_a_near_field_is_the_field_out_to_its_limit_and_an_episode_completes_it_beyond():

@@ -106,6 +106,7 @@ class ExploreCore:
         self.steps = np.zeros(num_agents, np.int64)
         self.noise_seed: int | None = None  # set from the first reset(seed=...)
         self.goals: list[GoalState | None] = [None] * num_agents  # a goal task's episode per agent
+        self.goal_pools: dict = {}  # PointGoal training draws' goals, per world (emptied by a seeded reset)
 
     @property
     def started(self) -> bool:
@@ -163,7 +164,7 @@ class ExploreCore:
             self._sim = Simulator(self._world_list, self.num_agents, self.config.sim, seed=self.noise_seed)
         position, yaw = options.get("position"), options.get("yaw")
         if self.config.task.goal:
-            drawn = draw_episode(self._world_list[world], self.config.task, rng, options)
+            drawn = draw_episode(self._world_list[world], self.config.task, rng, options, self.goal_pools)
             position, yaw, self.goals[i] = drawn.position, drawn.yaw, drawn.goal
         elif "goal" in options or "object_category" in options:
             raise ConfigError("reset options goal and object_category are for the pointgoal and objectgoal tasks")
@@ -187,6 +188,12 @@ class ExploreCore:
 
     def observe(self, agents: np.ndarray | None = None) -> Views:
         return self.sim.observe(rgb=True, semantic=self.config.semantic, agents=agents)
+
+    def views_kept(self) -> np.ndarray:
+        """Per agent, whether its next view needs no cast (its pose is that of its last view)."""
+        return np.array(
+            [self.sim.view_kept(i, rgb=True, semantic=self.config.semantic) for i in range(self.num_agents)]
+        )
 
     def check_actions(self, actions: np.ndarray) -> np.ndarray:
         actions = np.asarray(actions).reshape(-1)

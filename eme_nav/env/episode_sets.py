@@ -9,6 +9,7 @@ is the whole region the dense cells make, in a quarter of the file.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +28,7 @@ def generate_episodes(
     if not task.goal:
         raise ValueError("episode sets are for the goal tasks (pointgoal, objectgoal)")
     paths = list_scenes(scenes, data_root)
+    task = replace(task, goal_reuse=1)  # habitat's own draw: a fresh goal for every episode of a set
     episodes: list[NavEpisode] = []
     for k, path in enumerate(paths):
         world = World.load(path, sim)

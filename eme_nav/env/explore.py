@@ -200,8 +200,10 @@ class ExploreEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        if seed is not None and self.core.noise_seed is None:
-            self.core.noise_seed = seed
+        if seed is not None:
+            self.core.goal_pools.clear()  # a seed repeats its episodes
+            if self.core.noise_seed is None:
+                self.core.noise_seed = seed
         self.core.reset_agent(0, self.np_random, options)
         views = self.core.observe()
         assert views.rgb is not None  # the core always renders RGB

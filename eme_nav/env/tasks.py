@@ -28,7 +28,7 @@ import numpy as np
 
 from eme_nav.errors import ConfigError, NavigationError
 from eme_nav.sim.geodesic import GoalField
-from eme_nav.sim.navigation import EpisodeRules, sample_pointgoal_episode, soft_spl, spl
+from eme_nav.sim.navigation import EpisodeRules, GoalPool, sample_pointgoal_episode, soft_spl, spl
 from eme_nav.sim.object_goals import OBJECTNAV_CATEGORIES
 from eme_nav.sim.simulator import World
 
@@ -51,6 +51,12 @@ class TaskConfig:
         success_reward / slack_reward: the dense and sparse rewards' terms (habitat's 2.5 and -0.01).
         script_goal_radius / script_goal_reward / script_timeout_reward: the ``eme-script`` reward's
             (0.5 m, +100, -50).
+        goal_reuse / goal_pool: in an environment, a drawn PointGoal episode's goal comes from a pool of
+            ``goal_pool`` goals per scene (emptied by a seeded reset, so a seed repeats its episodes), each used
+            for ``goal_reuse`` draws before a fresh one replaces it
+            (:class:`eme_nav.sim.navigation.GoalPool`: the goals' and the starts' distribution is habitat's, one
+            geodesic search per 16 episodes rather than per episode); ``goal_reuse=1``: habitat's own draw, a
+            fresh goal each episode (how episode sets are generated).
     """
 
     name: str = "explore"
@@ -61,12 +67,17 @@ class TaskConfig:
     script_goal_radius: float = 0.5
     script_goal_reward: float = 100.0
     script_timeout_reward: float = -50.0
+    goal_reuse: int = 16
+    goal_pool: int = 8
 
     def __post_init__(self) -> None:
         if self.name not in TASKS:
             raise ConfigError(f"must be one of {', '.join(TASKS)}, got {self.name!r}", "task")
         if self.success_distance is not None and not self.success_distance > 0:
             raise ConfigError(f"must be > 0 metres, got {self.success_distance!r}", "success_distance")
+        for name in ("goal_reuse", "goal_pool"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"must be >= 1, got {getattr(self, name)!r}", name)
 
     @property
     def goal(self) -> bool:
@@ -136,9 +147,13 @@ class EpisodeDraw:
     goal: GoalState
 
 
-def draw_episode(world: World, task: TaskConfig, rng: np.random.Generator, options: dict) -> EpisodeDraw:
+def draw_episode(
+    world: World, task: TaskConfig, rng: np.random.Generator, options: dict, pools: dict | None = None
+) -> EpisodeDraw:
     """An episode of ``task`` in ``world``: from ``options`` (``position``, ``yaw``, ``goal`` or
-    ``object_category``) where they say, the rest drawn by the task's episode rules."""
+    ``object_category``) where they say, the rest drawn by the task's episode rules. ``pools`` holds the
+    caller's goal pools (:class:`GoalPool`, keyed by world), made in it on first use; without it, or with
+    ``task.goal_reuse`` 1, a PointGoal draw is habitat's own."""
     position = _optional_point(options.get("position"), "position")
     if task.name == "pointgoal":
         if "object_category" in options:
@@ -146,7 +161,7 @@ def draw_episode(world: World, task: TaskConfig, rng: np.random.Generator, optio
         goal = _optional_point(options.get("goal"), "goal")
         near = None
         if goal is None:
-            start, yaw, goal, near = _point_episode(world, task.episodes, rng, position)
+            start, yaw, goal, near = _point_episode(world, task, rng, position, pools)
         else:
             start, yaw = position if position is not None else _start_for(world, goal, task.episodes, rng), None
         if near is None:
@@ -194,14 +209,6 @@ def _field_of_views(world: World, views: np.ndarray, start: np.ndarray, category
     return world.geodesics.to_cells(storey, cells[on_floor])
 
 
-def category_goal_field(world: World, category: str, storey: int) -> GoalField:
-    """The field to the view points of every ``category`` object on ``storey``."""
-    cells = [g.view_cells for g in world.object_goals(category) if g.storey == storey]
-    if not cells:
-        raise NavigationError(f"{world.scene.path}: no {category!r} object is seen from storey {storey}")
-    return world.geodesics.to_cells(storey, np.concatenate(cells))
-
-
 def _state(world: World, field: GoalField, start: np.ndarray, goal=None, category=None) -> GoalState:
     d = field.distance_at(world.navmap, start)
     if not math.isfinite(d):
@@ -232,12 +239,18 @@ def _field_of_point(world: World, goal: np.ndarray) -> GoalField:
 
 
 def _point_episode(
-    world: World, rules: EpisodeRules, rng: np.random.Generator, start: np.ndarray | None
+    world: World, task: TaskConfig, rng: np.random.Generator, start: np.ndarray | None, pools: dict | None
 ) -> tuple[np.ndarray, float | None, np.ndarray, GoalField | None]:
-    """Habitat's draw (with the goal's field out to the range), or with a given start a goal at a distance in
-    the rules' range from it."""
+    """Habitat's draw (with the goal's field out to the range), from the world's pool in ``pools`` unless there
+    is none or ``task.goal_reuse`` is 1, or with a given start a goal at a distance in the rules' range from it."""
+    rules = task.episodes
     if start is None:
-        e = sample_pointgoal_episode(world.navmap, world.geodesics, rng, rules)
+        if pools is not None and task.goal_reuse > 1:
+            if id(world) not in pools:
+                pools[id(world)] = GoalPool(world.navmap, world.geodesics, rules, task.goal_pool, task.goal_reuse)
+            e = pools[id(world)].draw(rng)
+        else:
+            e = sample_pointgoal_episode(world.navmap, world.geodesics, rng, rules)
         return e.start, e.yaw_deg, e.goal, e.near
     from_start = _field_of_point(world, start)  # distances are symmetric: the start's field ranks the goals
     for _ in range(rules.max_draws):
@@ -270,11 +283,11 @@ def _object_episode(
     the start's distance in the rules' range."""
     if start is not None:
         storey, _ = world.navmap.locate(start)
-        return start, category_goal_field(world, category, storey)
+        return start, world.category_field(category, storey)
     storeys = sorted({g.storey for g in world.object_goals(category)})
     for _ in range(rules.max_draws):
         storey = storeys[int(rng.integers(len(storeys)))]
-        field = category_goal_field(world, category, storey)
+        field = world.category_field(category, storey)
         start = world.navmap.sample_navigable_point(rng, storey=storey)
         if rules.min_geodesic <= field.distance_at(world.navmap, start) <= rules.max_geodesic:
             return start, field

@@ -54,6 +54,8 @@ class ExploreVectorEnv(VectorEnv):
     def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None):
         if seed is not None and self.core.noise_seed is None:
             self.core.noise_seed = int(np.asarray(seed).reshape(-1)[0])
+        if seed is not None:
+            self.core.goal_pools.clear()  # a seed repeats its episodes
         if seed is None or isinstance(seed, (int, np.integer)):
             seeds = np.random.SeedSequence(seed).spawn(self.num_envs)
             self._rngs = [np.random.default_rng(s) for s in seeds]
@@ -68,7 +70,7 @@ class ExploreVectorEnv(VectorEnv):
             self.core.reset_agent(i, self._rngs[i], {**(options or {}), **starts[i]} if starts is not None else options)
         self._ended[:] = False
         views = self.core.observe()
-        return self._batch(views), self._infos(np.zeros(self.num_envs, bool))
+        return self._batch(views), self._infos([self.core.info(i) for i in range(self.num_envs)])
 
     @property
     def ended(self) -> np.ndarray:
@@ -81,31 +83,47 @@ class ExploreVectorEnv(VectorEnv):
         actions = self.core.check_actions(actions)
         still = None if self.autoreset else self._ended.copy()
         results, terminated = self.core.move(actions, still)
-        views = self.core.observe()
         collided = np.array([r.collided for r in results])
         truncated = (self.core.steps >= self.config.episode_steps) & ~terminated
         if still is not None:  # an ended episode reports its end once
             truncated &= ~still
             self._ended |= terminated | truncated
-        rewards = np.array([self.core.reward(i, bool(truncated[i])) for i in range(self.num_envs)], np.float32)
+        n = self.num_envs
+        rewards = np.zeros(n, np.float32)
+        final_obs = np.full(n, None, dtype=object)
+        final_info: list[dict | None] = [None] * n
+        # an episode that ended where the agent stood still (STOP) needs no cast for its last view: it ends and the
+        # next one starts before the step's render, so one cast makes the new episodes' first views too
+        early = np.flatnonzero((terminated | truncated) & self.core.views_kept()) if self.autoreset else []
+        if len(early):
+            ended = self._batch(self.core.observe(agents=early))
+            for i in early:
+                rewards[i] = self.core.reward(i, bool(truncated[i]))
+                final_obs[i] = {k: v[i].copy() for k, v in ended.items()}
+                final_info[i] = self.core.info(i, bool(collided[i]))
+                self.core.reset_agent(i, self._rngs[i], None)
+        views = self.core.observe()
+        later = np.setdiff1d(np.flatnonzero(terminated | truncated), early) if self.autoreset else []
+        for i in np.setdiff1d(np.arange(n), early):
+            rewards[i] = self.core.reward(i, bool(truncated[i]))
         if still is not None:
             rewards[still] = 0.0
         obs = self._batch(views)
-        infos = self._infos(collided)
-        done = np.flatnonzero(terminated | truncated)
-        if done.size and self.autoreset:
-            final_obs = np.full(self.num_envs, None, dtype=object)
-            final_info = {key: value.copy() for key, value in infos.items()}
-            for i in done:
+        if len(later):
+            for i in later:
                 final_obs[i] = {k: v[i].copy() for k, v in obs.items()}
+                final_info[i] = self.core.info(i, bool(collided[i]))
                 self.core.reset_agent(i, self._rngs[i], None)
-            fresh = self._batch(self.core.observe(agents=done))  # the new episodes' first views
+            fresh = self._batch(self.core.observe(agents=later))  # the new episodes' first views
             for k, v in fresh.items():
-                obs[k][done] = v[done]
-            infos = self._infos(collided)
-            mask = np.zeros(self.num_envs, bool)
-            mask[done] = True
-            infos.update(final_obs=final_obs, _final_obs=mask, final_info=final_info, _final_info=mask)
+                obs[k][later] = v[later]
+        per = [self.core.info(i, bool(collided[i])) for i in range(n)]
+        infos = self._infos(per)
+        if len(early) or len(later):
+            mask = np.zeros(n, bool)
+            mask[early] = mask[later] = True
+            ends = self._infos([f if f is not None else p for f, p in zip(final_info, per)])
+            infos.update(final_obs=final_obs, _final_obs=mask, final_info=ends, _final_info=mask)
         return obs, rewards, terminated, truncated, infos
 
     def _batch(self, views) -> dict[str, np.ndarray]:
@@ -125,6 +143,7 @@ class ExploreVectorEnv(VectorEnv):
             obs.update({k: np.stack([g[k] for g in goals]) for k in goals[0]})
         return obs
 
-    def _infos(self, collided: np.ndarray) -> dict[str, np.ndarray]:
-        per = [self.core.info(i, bool(collided[i])) for i in range(self.num_envs)]
+    @staticmethod
+    def _infos(per: list[dict]) -> dict[str, np.ndarray]:
+        """Per-agent info dicts as one dict of arrays."""
         return {key: np.array([p[key] for p in per]) for key in per[0]}

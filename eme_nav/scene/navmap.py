@@ -15,6 +15,7 @@ being reachable from the floor by such steps does, as Recast's ``walkableClimb``
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 from scipy import ndimage
@@ -95,6 +96,19 @@ class Storey:
     def largest_component_area_m2(self) -> float:
         areas = self.component_areas_m2
         return float(areas[0]) if areas.size else 0.0
+
+    @cached_property
+    def island_radii(self) -> np.ndarray:
+        """Each component's radius (metres from its centre to its farthest cell, habitat-sim's
+        ``PathFinder.island_radius``), indexed by label; found once, as an episode draw checks it each time."""
+        rows, cols = np.nonzero(self.component >= 0)
+        label = self.component[rows, cols]
+        xy = np.stack([cols, rows], axis=1) * self.cell_size
+        count = np.bincount(label)
+        centre = np.stack([np.bincount(label, xy[:, k]) for k in (0, 1)], axis=1) / np.maximum(count, 1)[:, None]
+        radii = np.zeros(count.size)
+        np.maximum.at(radii, label, np.sqrt(((xy - centre[label]) ** 2).sum(1)))
+        return radii
 
 
 @dataclass

@@ -14,6 +14,7 @@ replaces success by the share of the start's distance to the goal the agent clos
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -78,9 +79,7 @@ def island_radius(navmap: NavMap, position: np.ndarray) -> float:
     to its farthest cell, as habitat-sim's ``PathFinder.island_radius``."""
     storey, rc = navmap.locate(position)
     s = navmap.storeys[storey]
-    rows, cols = np.nonzero(s.component == s.component[rc[0], rc[1]])
-    xy = np.stack([cols, rows], axis=1) * s.cell_size
-    return float(np.sqrt(((xy - xy.mean(0)) ** 2).sum(1).max())) if xy.size else 0.0
+    return float(s.island_radii[s.component[rc[0], rc[1]]])
 
 
 def sample_pointgoal_episode(
@@ -88,30 +87,85 @@ def sample_pointgoal_episode(
 ) -> PointGoalEpisode:
     """One PointNav episode drawn by habitat's rules (module docstring); a NavigationError when
     ``rules.max_draws`` goals gave none (the map is too small for the geodesic range, say)."""
-    radii: dict[tuple[int, int], float] = {}
-
-    def radius(p: np.ndarray) -> float:
-        storey, rc = navmap.locate(p)
-        key = (storey, int(navmap.storeys[storey].component[rc[0], rc[1]]))
-        if key not in radii:
-            radii[key] = island_radius(navmap, p)
-        return radii[key]
-
     for _ in range(rules.max_draws):
         goal = navmap.sample_navigable_point(rng)
-        if radius(goal) < rules.min_island_radius:
+        if island_radius(navmap, goal) < rules.min_island_radius:
             continue
         near: GoalField | None = None  # searched out to the range's end, once a start could be in it
-        for _ in range(rules.retries_per_goal):
-            start = navmap.sample_navigable_point(rng)
-            if float(np.linalg.norm((start - goal)[:2])) > rules.max_geodesic + 1e-6:
-                continue  # no path on the floor is shorter than the straight line: out of range, no search
+
+        def field() -> GoalField:
+            nonlocal near
             near = near or geodesics.near_point(goal, rules.max_geodesic)
-            kept = _compatible(navmap, near, start, goal, rng, rules)
-            if kept is not None and radius(start) >= rules.min_island_radius:
-                yaw = float(rng.uniform(0.0, 360.0))
-                return PointGoalEpisode(start, yaw, goal, kept, float(np.linalg.norm(start - goal)), near)
-    raise NavigationError(
+            return near
+
+        episode = _episode_to(navmap, goal, field, rng, rules)
+        if episode is not None:
+            return episode
+    raise _no_episode(navmap, rules)
+
+
+class GoalPool:
+    """PointNav episodes for training, drawn as habitat draws them but from a few goals at a time.
+
+    Habitat's generator searches a fresh goal's geodesic field for every episode; an untrained policy that calls
+    STOP every few steps makes that search most of a training step's cost. Here ``size`` goals (each drawn by
+    habitat's rule) keep their fields, an episode picks one of them uniformly and makes habitat's attempt with it
+    (up to ``rules.retries_per_goal`` starts), and a goal gives way to a fresh one after ``reuse`` attempts. As
+    every goal gets the same number of attempts, an episode's goal is distributed as under habitat's draw (in
+    proportion to how often its attempt finds a start) and its start given the goal exactly so; what changes is
+    that ``size`` goals' episodes interleave. ``reuse=1`` is habitat's own draw, one search per episode.
+    """
+
+    def __init__(self, navmap: NavMap, geodesics: Geodesics, rules: EpisodeRules, size: int = 8, reuse: int = 16):
+        if size < 1 or reuse < 1:
+            raise ConfigError(f"a goal pool needs size >= 1 and reuse >= 1, got {size} and {reuse}")
+        self.navmap, self.geodesics, self.rules = navmap, geodesics, rules
+        self.reuse = reuse
+        self._goals: list[tuple[np.ndarray, GoalField] | None] = [None] * size
+        self._attempts = np.zeros(size, np.int64)
+
+    def draw(self, rng: np.random.Generator) -> PointGoalEpisode:
+        """An episode (a NavigationError as :func:`sample_pointgoal_episode` gives one)."""
+        for _ in range(self.rules.max_draws):
+            k = int(rng.integers(len(self._goals)))
+            entry = self._goals[k]
+            if entry is None or self._attempts[k] >= self.reuse:
+                entry = self._goals[k] = self._fresh_goal(rng)
+                self._attempts[k] = 0
+            self._attempts[k] += 1
+            goal, near = entry
+            episode = _episode_to(self.navmap, goal, lambda: near, rng, self.rules)
+            if episode is not None:
+                return episode
+        raise _no_episode(self.navmap, self.rules)
+
+    def _fresh_goal(self, rng: np.random.Generator) -> tuple[np.ndarray, GoalField]:
+        for _ in range(self.rules.max_draws):
+            goal = self.navmap.sample_navigable_point(rng)
+            if island_radius(self.navmap, goal) >= self.rules.min_island_radius:
+                return goal, self.geodesics.near_point(goal, self.rules.max_geodesic)
+        raise _no_episode(self.navmap, self.rules)
+
+
+def _episode_to(
+    navmap: NavMap, goal: np.ndarray, field: Callable[[], GoalField], rng: np.random.Generator, rules: EpisodeRules
+) -> PointGoalEpisode | None:
+    """habitat's attempt at an episode to ``goal``: up to ``rules.retries_per_goal`` starts, the first one kept
+    (``field``: the goal's field out to the range, asked for once a start could be within it)."""
+    for _ in range(rules.retries_per_goal):
+        start = navmap.sample_navigable_point(rng)
+        if float(np.linalg.norm((start - goal)[:2])) > rules.max_geodesic + 1e-6:
+            continue  # no path on the floor is shorter than the straight line: out of range, no search
+        near = field()
+        kept = _compatible(navmap, near, start, goal, rng, rules)
+        if kept is not None and island_radius(navmap, start) >= rules.min_island_radius:
+            yaw = float(rng.uniform(0.0, 360.0))
+            return PointGoalEpisode(start, yaw, goal, kept, float(np.linalg.norm(start - goal)), near)
+    return None
+
+
+def _no_episode(navmap: NavMap, rules: EpisodeRules) -> NavigationError:
+    return NavigationError(
         f"no PointNav episode found in {rules.max_draws} goals x {rules.retries_per_goal} starts with a geodesic "
         f"distance in [{rules.min_geodesic}, {rules.max_geodesic}] m on an island of radius >= "
         f"{rules.min_island_radius} m ({navmap.navigable_area_m2:.1f} m² navigable): lower the distance range"

@@ -21,7 +21,7 @@ from eme_nav.scene.mesh import Scene, combine_scenes
 from eme_nav.scene.navmap import NavConfig, NavMap, build_navmap
 from eme_nav.sim.agent import ActionConfig, AgentState, Mover, StepResult
 from eme_nav.sim.coverage import CoverageConfig, CoverageTracker, GridFrame
-from eme_nav.sim.geodesic import Geodesics
+from eme_nav.sim.geodesic import Geodesics, GoalField
 from eme_nav.sim.noisy_tv import NoisyTVConfig, add_noisy_tv
 from eme_nav.sim.object_goals import OBJECTNAV_CATEGORIES, ObjectGoal, instances_of, object_goal
 
@@ -76,6 +76,8 @@ class World:
         self.sensor_height = config.camera.sensor_height
         self.geodesics = Geodesics(self.navmap)  # the goals' distance fields, made when first asked for
         self._object_goals: dict[str, list[ObjectGoal]] = {}
+        self._categories: list[str] | None = None
+        self._category_fields: dict[tuple[str, int], GoalField] = {}
         if any(m.texture is not None for m in scene.materials):
             release_freed_memory()  # decoded full-size textures were shrunk (a full gc costs ~1 s, so only then)
 
@@ -110,7 +112,19 @@ class World:
 
     def goal_categories(self) -> list[str]:
         """ObjectNav's categories (habitat's MP3D list, in its order) this scene has a goal object of."""
-        return [c for c in OBJECTNAV_CATEGORIES if self.object_goals(c)]
+        if self._categories is None:
+            self._categories = [c for c in OBJECTNAV_CATEGORIES if self.object_goals(c)]
+        return self._categories
+
+    def category_field(self, category: str, storey: int) -> GoalField:
+        """The field to the view points of every ``category`` object on ``storey`` (made once per pair)."""
+        key = (category, storey)
+        if key not in self._category_fields:
+            cells = [g.view_cells for g in self.object_goals(category) if g.storey == storey]
+            if not cells:
+                raise NavigationError(f"{self.scene.path}: no {category!r} object is seen from storey {storey}")
+            self._category_fields[key] = self.geodesics.to_cells(storey, np.concatenate(cells))
+        return self._category_fields[key]
 
     @classmethod
     def load(cls, path: str | Path, config: SimConfig = SimConfig()) -> World:
@@ -139,6 +153,9 @@ class Agent:
     path: list[np.ndarray] = field(default_factory=list)
 
 
+_VIEW_PARTS = ("rgb", "depth", "instance", "category")
+
+
 class Simulator:
     """N agents over a list of worlds; every step renders all of them in one ray cast.
 
@@ -157,6 +174,7 @@ class Simulator:
         self.num_agents = num_agents
         self.agents: list[Agent | None] = [None] * num_agents
         self._tv_rng = np.random.default_rng(seed)
+        self._last_views: list[tuple | None] = [None] * num_agents  # per agent: (what it was of, its arrays)
         self._combined: tuple[int, Renderer, np.ndarray, np.ndarray] | None = (
             None  # worlds, renderer, shifts, materials
         )
@@ -224,35 +242,69 @@ class Simulator:
     def observe(self, rgb: bool = True, semantic: bool = True, agents: np.ndarray | None = None) -> Views:
         """Render the views of ``agents`` (all by default) and update their coverage with them.
 
-        Rows of agents not asked for are left uninitialised.
+        An agent whose pose has not changed since its last view (a STOP, a blocked step) in a world without a
+        Noisy-TV screen is not cast again: its view is the same, so it is copied from that one (a goal task's
+        STOP-heavy early training would otherwise render every ending episode's last view twice). Rows of agents
+        not asked for are left uninitialised.
         """
         groups = self._groups(agents)
         idx = np.concatenate(list(groups.values()))
         pos = np.stack([self._agent(i).state.position for i in idx])
         yaw = np.array([self._agent(i).state.yaw_deg for i in idx])
-        if len(groups) == 1:
-            views = self.worlds[next(iter(groups))].renderer.render(pos, yaw, rgb=rgb, semantic=semantic)
-        else:
-            renderer, shifts, _ = self._combined_renderer()
-            world = np.array([self._agent(i).world for i in idx])
-            views = renderer.render(pos + shifts[world], yaw, rgb=rgb, semantic=semantic)
-        for k, i in enumerate(idx):
-            self._agent(i).coverage.update(pos[k : k + 1], yaw[k : k + 1], views.depth[k : k + 1])
-        if agents is None and np.array_equal(idx, np.arange(self.num_agents)):
-            return views
-        h, w = self.config.camera.height, self.config.camera.width
-        n = self.num_agents
-        out = Views(
-            rgb=np.empty((n, h, w, 3), np.uint8) if rgb else None,
-            depth=np.empty((n, h, w), np.float32),
-            instance=np.empty((n, h, w), np.int32) if semantic else None,
-            category=np.empty((n, h, w), np.int32) if semantic else None,
+        keys = [self._view_key(i, rgb, semantic) for i in idx]
+        cast = np.array(
+            [key is None or (seen := self._last_views[i]) is None or seen[0] != key for i, key in zip(idx, keys)]
         )
-        for name in ("rgb", "depth", "instance", "category"):
-            part = getattr(views, name)
-            if part is not None:
-                getattr(out, name)[idx] = part
+        views = self._cast(idx[cast], pos[cast], yaw[cast], rgb, semantic) if cast.any() else None
+        if views is not None and cast.all() and agents is None and np.array_equal(idx, np.arange(self.num_agents)):
+            out = views
+        else:
+            h, w = self.config.camera.height, self.config.camera.width
+            n = self.num_agents
+            out = Views(
+                rgb=np.empty((n, h, w, 3), np.uint8) if rgb else None,
+                depth=np.empty((n, h, w), np.float32),
+                instance=np.empty((n, h, w), np.int32) if semantic else None,
+                category=np.empty((n, h, w), np.int32) if semantic else None,
+            )
+            for i in idx[~cast]:
+                seen = self._last_views[i]
+                assert seen is not None  # cast unless a view was kept
+                for name, row in zip(_VIEW_PARTS, seen[1]):
+                    if row is not None:
+                        getattr(out, name)[i] = row
+            if views is not None:
+                for name in _VIEW_PARTS:
+                    part = getattr(views, name)
+                    if part is not None:
+                        getattr(out, name)[idx[cast]] = part
+        for k, i in enumerate(idx):
+            self._agent(i).coverage.update(pos[k : k + 1], yaw[k : k + 1], out.depth[i : i + 1])
+            if cast[k] and keys[k] is not None:  # a copy: the caller may write into the views it was given
+                self._last_views[i] = (keys[k], tuple(None if (p := getattr(out, n)) is None else p[i].copy()
+                                                      for n in _VIEW_PARTS))  # fmt: skip
         return out
+
+    def view_kept(self, i: int, rgb: bool = True, semantic: bool = True) -> bool:
+        """Whether agent ``i``'s view from its pose now is its last one (observing it needs no cast)."""
+        key, seen = self._view_key(i, rgb, semantic), self._last_views[i]
+        return key is not None and seen is not None and seen[0] == key
+
+    def _view_key(self, i: int | np.integer, rgb: bool, semantic: bool) -> tuple | None:
+        """What agent ``i``'s view is a function of; None where the view changes on its own (a Noisy-TV screen)."""
+        a = self._agent(i)
+        if self.worlds[a.world].tv_faces.size:
+            return None
+        return (a.world, a.state.position.tobytes(), float(a.state.yaw_deg), rgb, semantic)
+
+    def _cast(self, idx: np.ndarray, pos: np.ndarray, yaw: np.ndarray, rgb: bool, semantic: bool) -> Views:
+        """The views of agents ``idx`` at ``pos``/``yaw``: one ray cast for all of them."""
+        worlds = {self._agent(i).world for i in idx}
+        if len(worlds) == 1:
+            return self.worlds[worlds.pop()].renderer.render(pos, yaw, rgb=rgb, semantic=semantic)
+        renderer, shifts, _ = self._combined_renderer()
+        world = np.array([self._agent(i).world for i in idx])
+        return renderer.render(pos + shifts[world], yaw, rgb=rgb, semantic=semantic)
 
     def screen_in_view(self, samples: int = 24) -> np.ndarray:
         """Per agent, the share of its view that shows the Noisy-TV screen (0 in worlds without one).
