@@ -20,6 +20,7 @@ from eme_nav.cli import (
     eval,
     generate,
     jobs,
+    probe_bonus,
     record,
     render,
     report,
@@ -32,7 +33,7 @@ from eme_nav.cli import (
 from eme_nav.cli.common import Parser, check_outputs, check_scenes, user_message
 from eme_nav.errors import EmeNavError
 
-COMMANDS = (topdown, render, demo, train, eme_factor, eval, episodes, record, view, report, jobs, generate)
+COMMANDS = (topdown, render, demo, train, eme_factor, probe_bonus, eval, episodes, record, view, report, jobs, generate)
 BENCHMARKS = (bench_render, bench_train, bench_distributed, bench_learner, bench_explore)
 
 

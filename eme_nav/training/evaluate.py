@@ -106,6 +106,11 @@ class PolicyAgent:
         self._hidden = self.policy.initial_hidden(env.num_envs)
         self._start = torch.ones(env.num_envs, dtype=torch.bool)
 
+    @property
+    def bonus_state(self) -> dict:
+        """The run's trained bonus's ``state_dict``."""
+        return self._bonus_state
+
     def bonus(self) -> Bonus | None:
         """The run's trained bonus for one env (fresh episodic state), or None for plain PPO."""
         if self.config.bonus.name == "none":

@@ -66,6 +66,19 @@ def plot_bars(values: dict[str, tuple[float, float]], out: str | Path, ylabel: s
     return save_figure(_dress(fig, ax, None, ylabel, title, grid="y", legend=False), out)
 
 
+def plot_grouped_bars(groups: dict[str, dict[str, float]], out: str | Path, ylabel: str, title: str) -> Path:
+    """One group of bars per label (its keys side by side, one colour each, in the legend); NaN: no bar."""
+    labels = list(groups)
+    keys = list(dict.fromkeys(k for g in groups.values() for k in g))
+    fig, ax = plt.subplots(figsize=(max(6.4, 2.4 * len(labels) + 1.5), 4.6), dpi=110, layout="tight")
+    width = 0.8 / max(len(keys), 1)
+    for j, (key, colour) in enumerate(zip(keys, _colours(len(keys)))):
+        values = [groups[label].get(key, np.nan) for label in labels]
+        ax.bar(np.arange(len(labels)) + (j - (len(keys) - 1) / 2) * width, values, width, color=colour, label=key)
+    ax.set_xticks(range(len(labels)), labels, fontsize="small")  # labels may hold line breaks
+    return save_figure(_dress(fig, ax, None, ylabel, title, grid="y"), out)
+
+
 LEGEND_INSIDE = 5  # legends with more entries go beside the axes
 Interval = tuple[float, float, float]  # a point estimate, the low and high ends of its interval
 
