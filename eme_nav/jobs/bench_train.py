@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
+from eme_nav.env.core import action_space
 from eme_nav.env.vector import ExploreVectorEnv
 from eme_nav.jobs.timing import fp32_peak_gflop_per_s
 from eme_nav.rl.hardware import Hardware, available_cores
@@ -66,8 +67,9 @@ def ppo_update_flops(config: TrainConfig, num_actions: int) -> float:
     size = config.env.num_envs * ppo.num_steps // ppo.num_minibatches
     policy = build_policy(config, num_actions)
     x = channels_last_zeros(size, shape=(encoder_config(config).channels, config.env.resolution, config.env.resolution))
+    goal = torch.zeros(size, policy.goal_size) if policy.goal_size else None  # a goal task's policy sees its goal
     with FlopCounterMode(display=False) as counter:
-        logits, value, _ = policy(x, policy.initial_hidden(size), torch.zeros(size, dtype=torch.bool))
+        logits, value, _ = policy(x, policy.initial_hidden(size), torch.zeros(size, dtype=torch.bool), goal)
         (logits.logsumexp(-1).mean() + value.mean()).backward()
     return float(counter.get_total_flops()) * ppo.epochs * ppo.num_minibatches
 
@@ -109,13 +111,17 @@ def _env_seconds(vec: ExploreVectorEnv, actions: np.ndarray) -> float:
     return time.perf_counter() - start
 
 
+def on_task(config: TrainConfig, task: str) -> TrainConfig:
+    """``config`` on ``task``: a goal task trains with its dense reward."""
+    goal = task != "explore"
+    return replace(config, env=replace(config.env, task=task, reward="dense" if goal else config.env.reward))
+
+
 def _timed_updates(config: TrainConfig, variant: Variant, total_steps: int) -> list[dict]:
     """The metrics rows of a ``total_steps``-step training run of ``variant``, less the first update (a warm-up)."""
     with tempfile.TemporaryDirectory() as tmp:
-        goal = variant.task != "explore"
         cfg = replace(
-            config,
-            env=replace(config.env, task=variant.task, reward="dense" if goal else config.env.reward),
+            on_task(config, variant.task),
             bonus=replace(config.bonus, name=variant.bonus),
             run=replace(config.run, total_steps=total_steps, overlap=variant.overlap),
         )
@@ -250,12 +256,16 @@ def bench_train(
         peak = max(peak_before, fp32_peak_gflop_per_s(hardware.torch_device(), threads, peak_seconds))
     timed_updates = rounds * updates
     env_per_update = env_seconds / timed_updates
-    action_space = vec.single_action_space
-    assert isinstance(action_space, spaces.Discrete)
-    flops = ppo_update_flops(config, int(action_space.n))
+    flops_of = {}  # per task: a goal task's policy has the goal's embedding and STOP
+    for task in dict.fromkeys(v.task for v in variants):
+        task_config = on_task(config, task)
+        space = action_space(task_config.env_config())
+        assert isinstance(space, spaces.Discrete)
+        flops_of[task] = ppo_update_flops(task_config, int(space.n))
+    flops = flops_of["explore"] if "explore" in flops_of else next(iter(flops_of.values()))
     seconds = {name: {k: v / timed_updates for k, v in phase_seconds[name].items()} for name in names}
     rows_out = [
-        _variant_row(v, n, seconds[n], threads_used[n], per_update, env_per_update, flops, peak, cores[n])
+        _variant_row(v, n, seconds[n], threads_used[n], per_update, env_per_update, flops_of[v.task], peak, cores[n])
         for n, v in named
     ]
     _add_cost_vs_ppo(rows_out, variants)  # each variant against plain PPO under the same setting
