@@ -58,10 +58,9 @@ def test_bench_train_reports_every_phase_of_every_variant(trained):
     for eme, ppo in ((v[1], v[0]), (v[3], v[2])):  # each bonus against PPO under its own thread policy
         assert eme["cost_vs_ppo"] == round(eme["seconds_per_update_total"] / ppo["seconds_per_update_total"], 3)
     assert r["ppo_update_gflop"] > 0 and r["fp32_peak_gflop_per_s"] > 0
-    for row in v:  # the update against the peak measured in the same run, and how busy the cores were
-        assert row["ppo_update_x_peak"] == pytest.approx(
-            row["ppo_update_gflop_per_s"] / r["fp32_peak_gflop_per_s"], 1e-2
-        )
+    peak = r["fp32_peak_gflop_per_s"]
+    for row in v:  # the update against the peak measured in the same run (both rounded), and how busy the cores were
+        assert row["ppo_update_x_peak"] == pytest.approx(row["ppo_update_gflop_per_s"] / peak, abs=5e-4 + 0.05 / peak)
         assert all(0 < row[k] <= 1.05 for k in ("cores_busy", "cores_busy_rollout", "cores_busy_learn")), row
     assert fixed["cores_busy_learn"] < 0.75  # one learner thread of two cores
 

@@ -557,15 +557,17 @@ def test_eme_factor_compares_the_trained_houses_with_unseen_ones(runs, tmp_path,
 
 def test_probe_bonus_scores_a_trained_runs_bonus_beside_its_initialisation(runs, tmp_path, capsys):
     out = tmp_path / "probe"
-    argv = ["probe-bonus", str(runs["eme"]), "--init", "eme", "--scenes", TEST_HOUSE, "--poses", "6",
-            "--walk-envs", "2", "--turn-angles", "10", "30", "--out", str(out)]  # fmt: skip
+    argv = ["probe-bonus", str(runs["eme"]), str(runs["noveld"]), "--init", "eme", "--scenes", TEST_HOUSE,
+            "--poses", "6", "--walk-envs", "2", "--turn-angles", "10", "30", "--out", str(out)]  # fmt: skip
     assert main(argv) == 0
     printed = capsys.readouterr().out
     assert "| forward free |" in printed and "eme at initialisation, 64 px" in printed
     result = json.loads((out / "probe_bonus.json").read_text())
     assert (out / "probe_bonus.png").stat().st_size > 0 and "| forward free |" in (out / "probe_bonus.md").read_text()
     sources = {r["source"] for r in result["results"]}
-    assert len(result["results"]) == 4 and any(s.startswith("eme @ ") for s in sources)  # 2 sources x 2 turns
+    # 3 sources x 2 turns; NovelD's episodic count is the probe's own, for 18 envs, not the run's 2
+    assert len(result["results"]) == 6 and any(s.startswith("eme @ ") for s in sources)
+    assert any(s.startswith("noveld @ ") for s in sources)
     trained = next(r for r in result["results"] if r["source"].startswith("eme @ ") and r["turn_angle"] == 10)
     assert trained["all"]["turn"]["n"] == 12 and "mean_scale" in trained["all"]["turn"]  # EME's terms, each kept
     assert main(argv) == 2 and "--overwrite" in capsys.readouterr().err  # never replaced silently

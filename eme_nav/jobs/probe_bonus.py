@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from scipy import ndimage
 
-from eme_nav.bonus.base import Bonus
+from eme_nav.bonus.base import Bonus, LearnedBonus
 from eme_nav.bonus.registry import make_bonus
 from eme_nav.env.core import EnvConfig
 from eme_nav.env.vector import ExploreVectorEnv
@@ -150,9 +150,15 @@ class Clearance:
 
 
 def _bonus(source: Source, num_envs: int) -> Bonus:
+    """The source's bonus for ``num_envs`` fresh episodes: the run's learned state, the probe's own per-env
+    episodic state (the run's is for its training envs)."""
     bonus = make_bonus(source.config.bonus.name, bonus_spec(source.config, source.num_actions, num_envs))
     if source.state is not None:
-        bonus.load_state_dict(source.state)
+        fresh = bonus.episodic_state() if isinstance(bonus, LearnedBonus) else {}
+        own = {k: v for k, v in bonus.state_dict().items() if k in bonus.episodic_buffers}
+        bonus.load_state_dict({**source.state, **own})
+        if isinstance(bonus, LearnedBonus):
+            bonus.load_episodic_state(fresh)
     return bonus.eval()
 
 
@@ -199,7 +205,8 @@ def probe_transitions(source: Source, env: ExploreVectorEnv, poses: list[dict], 
 
 def summarise(probe: dict[str, np.ndarray], near: np.ndarray) -> dict:
     """Per place (open / near a wall / all) and kind of move: the mean and median bonus, each term's mean, the
-    count; and the ratio of a free forward step's mean bonus to a turn's."""
+    count; and the ratio of a free forward step's mean bonus to a turn's (the table adds any forward attempt's, as
+    the walk's mix of free, partial and blocked steps goes)."""
     place_of = near[probe["pose"]]
     terms = [t for t in probe if t not in ("kind", "pose")]
     out: dict = {}
@@ -255,6 +262,13 @@ def probe_bonus(sources: list[Source], config: ProbeConfig = ProbeConfig()) -> d
     }
 
 
+def forward_attempt_mean(cells: dict) -> float:
+    """The mean bonus of a forward attempt as the walk's mix of free, partial and blocked steps goes."""
+    kinds = [cells[k] for k in MOVES[1:] if "mean_bonus" in cells[k]]
+    n = sum(c["n"] for c in kinds)
+    return sum(c["n"] * c["mean_bonus"] for c in kinds) / n if n else math.nan
+
+
 def _scene_index(envs: ExploreVectorEnv, scene: str) -> int:
     return [str(p) for p in envs.core.scene_paths].index(scene)
 
@@ -262,13 +276,16 @@ def _scene_index(envs: ExploreVectorEnv, scene: str) -> int:
 def table(result: dict) -> str:
     """The probe as a markdown table: one row per source, turn, houses and place."""
     head = ("| source | turn | houses | place | turn | forward free | forward partial | forward blocked | "
-            "free / turn | free share of forward |")  # fmt: skip
-    rows = [head, "|" + "---|" * 10]
+            "free / turn | any forward / turn | free share of forward |")  # fmt: skip
+    rows = [head, "|" + "---|" * 11]
     for r in result["results"]:
         for place in PLACES:
             c = r[place]
             cells = [r["source"], f"{r['turn_angle']:g}°", r["scenes"], place.replace("_", " ")]
-            cells += [_cell(c[k]) for k in MOVES] + [f"{c['free_vs_turn']:.2f}", f"{c['forward_free_share']:.0%}"]
+            turn = c["turn"].get("mean_bonus", math.nan)
+            attempt = forward_attempt_mean(c) / turn if turn else math.nan
+            cells += [_cell(c[k]) for k in MOVES] + [f"{c['free_vs_turn']:.2f}", f"{attempt:.2f}"]
+            cells.append(f"{c['forward_free_share']:.0%}")
             rows.append("| " + " | ".join(cells) + " |")
     return "\n".join(rows) + (
         f"\n(mean bonus [n]; near a wall: within {result['near_wall_m']} m of the edge of the navigable floor)"
@@ -286,11 +303,17 @@ def write_probe(result: dict, out: Path) -> list[Path]:
     tmp = text.with_name(text.name + ".tmp")
     tmp.write_text(table(result) + "\n")
     tmp.replace(text)
-    groups = {f"{r['source'].replace(' (', chr(10) + '(')}\n{r['turn_angle']:g}° turns, {Path(r['scenes']).name}":
-              {k.replace("_", " "): r["all"][k].get("mean_bonus", math.nan) for k in MOVES}
-              for r in result["results"]}  # fmt: skip
-    figure = plot_grouped_bars(groups, out / "probe_bonus.png", "mean bonus of the move (each bonus its own scale)",
-                               "Every action from the same poses")  # fmt: skip
+    panels: dict[str, dict[str, dict[str, float]]] = {}
+    for r in result["results"]:
+        turn = r["all"]["turn"].get("mean_bonus", math.nan)
+        relative = {k.replace("forward_", "forward, ").replace("_", " "): r["all"][k].get("mean_bonus", math.nan) / turn
+                    if turn else math.nan for k in MOVES[1:]}  # fmt: skip
+        relative["forward, any attempt"] = forward_attempt_mean(r["all"]) / turn if turn else math.nan
+        panel = panels.setdefault(f"{r['turn_angle']:g}° turns, {Path(r['scenes']).name} houses", {})
+        panel[r["source"].split(" (")[0].replace(" steps", "").replace(" at initialisation", " init")] = relative
+    figure = plot_grouped_bars(panels, out / "probe_bonus.png", "mean bonus of the move / a turn's",
+                               "What a forward step pays against a turn, every action from the same poses",
+                               line=1.0)  # fmt: skip
     return [out / "probe_bonus.json", text, figure]
 
 

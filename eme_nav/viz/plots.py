@@ -66,17 +66,32 @@ def plot_bars(values: dict[str, tuple[float, float]], out: str | Path, ylabel: s
     return save_figure(_dress(fig, ax, None, ylabel, title, grid="y", legend=False), out)
 
 
-def plot_grouped_bars(groups: dict[str, dict[str, float]], out: str | Path, ylabel: str, title: str) -> Path:
-    """One group of bars per label (its keys side by side, one colour each, in the legend); NaN: no bar."""
-    labels = list(groups)
-    keys = list(dict.fromkeys(k for g in groups.values() for k in g))
-    fig, ax = plt.subplots(figsize=(max(6.4, 2.4 * len(labels) + 1.5), 4.6), dpi=110, layout="tight")
+def plot_grouped_bars(
+    panels: dict[str, dict[str, dict[str, float]]], out: str | Path, ylabel: str, title: str, line: float | None = None
+) -> Path:
+    """Panels side by side (sharing the y axis), each with one group of bars per label (its keys side by side, one
+    colour each, in the legend); NaN: no bar; ``line``: a dashed reference level."""
+    keys = list(dict.fromkeys(k for groups in panels.values() for g in groups.values() for k in g))
+    colours = dict(zip(keys, _colours(len(keys))))
+    widest = max(len(g) for g in panels.values())
+    fig, axes = plt.subplots(1, len(panels), figsize=(max(4.0, 1.1 * widest + 1.2) * len(panels), 4.6), dpi=110,
+                             sharey=True, layout="tight", squeeze=False)  # fmt: skip
     width = 0.8 / max(len(keys), 1)
-    for j, (key, colour) in enumerate(zip(keys, _colours(len(keys)))):
-        values = [groups[label].get(key, np.nan) for label in labels]
-        ax.bar(np.arange(len(labels)) + (j - (len(keys) - 1) / 2) * width, values, width, color=colour, label=key)
-    ax.set_xticks(range(len(labels)), labels, fontsize="small")  # labels may hold line breaks
-    return save_figure(_dress(fig, ax, None, ylabel, title, grid="y"), out)
+    for ax, (name, groups) in zip(axes[0], panels.items()):
+        labels = list(groups)
+        for j, key in enumerate(keys):
+            values = [groups[label].get(key, np.nan) for label in labels]
+            offset = np.arange(len(labels)) + (j - (len(keys) - 1) / 2) * width
+            ax.bar(offset, values, width, color=colours[key], label=key)
+        if line is not None:
+            ax.axhline(line, color="0.3", linestyle="--", linewidth=1)
+        ax.set_xticks(range(len(labels)), labels, fontsize="small", rotation=30, ha="right")
+        ax.set_title(name, fontsize="medium")
+        ax.grid(axis="y", alpha=0.3)
+    axes[0][0].set_ylabel(ylabel)
+    axes[0][-1].legend(fontsize="small")
+    fig.suptitle(title)
+    return save_figure(fig, out)
 
 
 LEGEND_INSIDE = 5  # legends with more entries go beside the axes
