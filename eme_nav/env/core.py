@@ -189,11 +189,9 @@ class ExploreCore:
     def observe(self, agents: np.ndarray | None = None) -> Views:
         return self.sim.observe(rgb=True, semantic=self.config.semantic, agents=agents)
 
-    def views_kept(self) -> np.ndarray:
-        """Per agent, whether its next view needs no cast (its pose is that of its last view)."""
-        return np.array(
-            [self.sim.view_kept(i, rgb=True, semantic=self.config.semantic) for i in range(self.num_agents)]
-        )
+    def views_kept(self, agents: np.ndarray) -> np.ndarray:
+        """Per agent of ``agents``, whether its next view needs no cast (its pose is that of its last view)."""
+        return np.array([self.sim.view_kept(i, rgb=True, semantic=self.config.semantic) for i in agents], bool)
 
     def check_actions(self, actions: np.ndarray) -> np.ndarray:
         actions = np.asarray(actions).reshape(-1)

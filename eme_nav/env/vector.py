@@ -94,16 +94,21 @@ class ExploreVectorEnv(VectorEnv):
         final_info: list[dict | None] = [None] * n
         # an episode that ended where the agent stood still (STOP) needs no cast for its last view: it ends and the
         # next one starts before the step's render, so one cast makes the new episodes' first views too
-        early = np.flatnonzero((terminated | truncated) & self.core.views_kept()) if self.autoreset else []
+        done = np.flatnonzero(terminated | truncated) if self.autoreset else np.zeros(0, np.int64)
+        early = done[self.core.views_kept(done)] if done.size else done
+        later = np.setdiff1d(done, early)
+
+        def end(i: int, last: dict[str, np.ndarray]) -> None:  # keep the episode's last view and info; start anew
+            final_obs[i] = {k: v[i].copy() for k, v in last.items()}
+            final_info[i] = self.core.info(i, bool(collided[i]))
+            self.core.reset_agent(i, self._rngs[i], None)
+
         if len(early):
             ended = self._batch(self.core.observe(agents=early))
             for i in early:
                 rewards[i] = self.core.reward(i, bool(truncated[i]))
-                final_obs[i] = {k: v[i].copy() for k, v in ended.items()}
-                final_info[i] = self.core.info(i, bool(collided[i]))
-                self.core.reset_agent(i, self._rngs[i], None)
+                end(i, ended)
         views = self.core.observe()
-        later = np.setdiff1d(np.flatnonzero(terminated | truncated), early) if self.autoreset else []
         for i in np.setdiff1d(np.arange(n), early):
             rewards[i] = self.core.reward(i, bool(truncated[i]))
         if still is not None:
@@ -111,9 +116,7 @@ class ExploreVectorEnv(VectorEnv):
         obs = self._batch(views)
         if len(later):
             for i in later:
-                final_obs[i] = {k: v[i].copy() for k, v in obs.items()}
-                final_info[i] = self.core.info(i, bool(collided[i]))
-                self.core.reset_agent(i, self._rngs[i], None)
+                end(i, obs)
             fresh = self._batch(self.core.observe(agents=later))  # the new episodes' first views
             for k, v in fresh.items():
                 obs[k][later] = v[later]

@@ -252,9 +252,7 @@ class Simulator:
         pos = np.stack([self._agent(i).state.position for i in idx])
         yaw = np.array([self._agent(i).state.yaw_deg for i in idx])
         keys = [self._view_key(i, rgb, semantic) for i in idx]
-        cast = np.array(
-            [key is None or (seen := self._last_views[i]) is None or seen[0] != key for i, key in zip(idx, keys)]
-        )
+        cast = np.array([not self._is_last_view(i, key) for i, key in zip(idx, keys)])
         views = self._cast(idx[cast], pos[cast], yaw[cast], rgb, semantic) if cast.any() else None
         if views is not None and cast.all() and agents is None and np.array_equal(idx, np.arange(self.num_agents)):
             out = views
@@ -287,7 +285,10 @@ class Simulator:
 
     def view_kept(self, i: int, rgb: bool = True, semantic: bool = True) -> bool:
         """Whether agent ``i``'s view from its pose now is its last one (observing it needs no cast)."""
-        key, seen = self._view_key(i, rgb, semantic), self._last_views[i]
+        return self._is_last_view(i, self._view_key(i, rgb, semantic))
+
+    def _is_last_view(self, i: int | np.integer, key: tuple | None) -> bool:
+        seen = self._last_views[i]
         return key is not None and seen is not None and seen[0] == key
 
     def _view_key(self, i: int | np.integer, rgb: bool, semantic: bool) -> tuple | None:
